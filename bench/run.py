@@ -2,7 +2,8 @@
 
 Sections (all measured in one run):
 
-1. time to solution and J of sd, cg and lbfgs on every problems/*.toml, and of
+1. time to solution and J of sd, cg, lbfgs and (where it applies) ddp on
+   every problems/*.toml, and of
    CasADi + Ipopt on the same discrete problem (see ``casadi_ref.py``);
 2. one forward sweep and one forward + adjoint sweep per problem;
 3. the forward sweep against a hand-written numba RK4 loop (cart-pole);
@@ -33,6 +34,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
 from mpdopt_cli import load_problem, prepare, solve  # noqa: E402
+from mpdopt_cli.optimize.ddp import applicable  # noqa: E402
 from timing import fmt_s, machine, per_call, repeated, table  # noqa: E402
 
 #: Iteration cap of steepest descent and CG (L-BFGS keeps the file's max_iter).
@@ -63,7 +65,9 @@ def section_solve(paths: list[Path], cap: int) -> tuple[str, dict]:
             prep = prepare(load_problem(path), backend="numba")
             ls = prep.problem.solver.line_search
             results = {}
-            for method in ("sd", "cg", "lbfgs"):
+            methods = ("sd", "cg", "lbfgs") + (("ddp",) if applicable(prep.layout) is None
+                                               else ())
+            for method in methods:
                 limit = None if method == "lbfgs" else min(cap, prep.problem.solver.max_iter)
                 res, _ = repeated(lambda: solve(prep, method=method, max_iter=limit),
                                   min_total_s=0.5, max_repeats=5)
@@ -92,7 +96,7 @@ def section_solve(paths: list[Path], cap: int) -> tuple[str, dict]:
                 ref_note = f"{type(err).__name__}: {err}"
         if ref_note:
             notes.append(f"- `{name}`: no CasADi reference ({ref_note})")
-        for method in ("sd", "cg", "lbfgs"):
+        for method in methods:
             res = results[method]
             t = res.timings["solve_s"]
             rows.append([name, f"mpdopt {method} ({ls})", res.nit, res.nfev, _converged(res),
@@ -229,10 +233,11 @@ def main() -> None:
         sections.append(block)
 
     text, solved = section_solve(paths, cap)
-    emit("1. Time to solution: mpdopt (sd, cg, lbfgs) and CasADi + Ipopt", text + (
+    emit("1. Time to solution: mpdopt (sd, cg, lbfgs, ddp) and CasADi + Ipopt", text + (
         f"\n\nmpdopt: `solve_s` (the optimisation loop, compile excluded), numba backend, "
-        f"the file's line search; sd and cg capped at {cap} iterations, lbfgs at the "
-        "file's `max_iter` and `memory`. CasADi: the `nlpsol` call only (the NLP built "
+        f"the file's line search; sd and cg capped at {cap} iterations, lbfgs and ddp at "
+        "the file's `max_iter` (lbfgs with its `memory`); ddp (the default, `auto`, "
+        "where durations are fixed) with its own rollout search. CasADi: the `nlpsol` call only (the NLP built "
         "beforehand), multiple shooting on the same RK4 grid, exact Hessian, `tol` 1e-10. "
         "Times are medians of up to 5 solves when a solve is short."))
     emit("2. One sweep per problem (numba backend, at the L-BFGS solution)",

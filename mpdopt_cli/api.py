@@ -20,7 +20,7 @@ import numpy as np
 
 from .backends import Layout, make_backend
 from .errors import ProblemError
-from .optimize import minimize
+from .optimize import ddp, minimize
 from .result import PhaseResult, Result
 from .spec import Problem, load_problem
 from .symbolic import build_model, compile_model
@@ -53,7 +53,17 @@ class Prepared:
         sym = self.compiled.symbolic
         bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
         self.layout = Layout(self.backend, node_controls=sym.smoothing and bounded)
+        if self.method == "ddp":  # its kernels too, so compile time is counted here
+            ddp.stagewise_for(self.layout)
         self.compile_s = time.perf_counter() - start
+
+    @property
+    def method(self) -> str:
+        """The file's method, "auto" resolved: "ddp" where it applies, else "lbfgs"."""
+        method = self.problem.solver.method
+        if method == "auto":  # the measured winner wherever it applies (bench/results.md)
+            return "ddp" if ddp.applicable(self.layout) is None else "lbfgs"
+        return method
 
     @property
     def smoothing(self) -> bool:
@@ -107,7 +117,9 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         compile_s = prep.compile_s
     spec = prep.problem
     opts = spec.solver
-    method = method or opts.method
+    method = method or prep.method
+    if method == "auto":
+        method = "ddp" if ddp.applicable(prep.layout) is None else "lbfgs"
     line_search = line_search or opts.line_search
     layout = prep.layout
     layout.nfev = 0
@@ -202,8 +214,8 @@ def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, cal
                 if callback is not None:
                     callback(state)
 
-            opt = minimize(layout.fun, w, callback=stage_callback,
-                           **{**run, "max_iter": run["max_iter"] - nit})
+            opt = _minimize(layout, w, stage_callback,
+                            {**run, "max_iter": run["max_iter"] - nit})
             nit += int(opt.nit)
             w = opt.x
             if opt.status == 3:  # stopped by the callback or interrupted
@@ -217,13 +229,20 @@ def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, cal
         if callback is not None:
             callback(state)
 
-    opt = minimize(layout.fun, w, callback=final_callback,
-                   **{**run, "max_iter": max(run["max_iter"] - nit, 0)})
+    opt = _minimize(layout, w, final_callback,
+                    {**run, "max_iter": max(run["max_iter"] - nit, 0)})
     history += [float(c) for c in opt.cost_history[1:]]
     if opt.status == 1 and nit:  # the limit is on all stages together
         opt.message = opt.message.replace(f"in {run['max_iter'] - nit} iterations",
                                           f"in {run['max_iter']} iterations")
     return opt, history, nit + int(opt.nit)
+
+
+def _minimize(layout: Layout, w: np.ndarray, callback, run: dict):
+    """One optimiser run: the stagewise Newton method, or a line-search method."""
+    if run["method"] == "ddp":
+        return ddp.minimize(layout, w, callback=callback, **run)
+    return minimize(layout.fun, w, callback=callback, **run)
 
 
 def _initial(prep: Prepared, init: Any) -> np.ndarray:

@@ -46,7 +46,7 @@ def solve(file: ProblemFile, overrides: SetOption = None,
                          help="Results folder (default: [output] dir or results/<name>).")]
           = None,
           method: Annotated[Optional[str], typer.Option(
-              help="sd | cg | lbfgs | newton-cg (default: the file's [solver] method).")]
+              help="auto | ddp | lbfgs | cg | sd | newton-cg (default: the file's [solver] method).")]
           = None,
           max_iter: Annotated[Optional[int], typer.Option(help="Iteration limit.")] = None,
           backend: Annotated[Optional[str], typer.Option(
@@ -107,7 +107,7 @@ def batch(paths: Annotated[list[Path], typer.Argument(
                               "every combination).", show_default=False)] = None,
           overrides: SetOption = None,
           method: Annotated[Optional[str], typer.Option(
-              help="sd | cg | lbfgs | newton-cg (default: each file's).")] = None,
+              help="auto | ddp | lbfgs | cg | sd | newton-cg (default: each file's).")] = None,
           max_iter: Annotated[Optional[int], typer.Option(help="Iteration limit.")] = None,
           backend: Annotated[Optional[str], typer.Option(
               help="auto | numba | numpy (default: each file's, else auto).")] = None,

@@ -33,7 +33,7 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
     t0 = time.perf_counter()
     problem = load_problem(file, overrides or [])
     if method is not None:
-        problem.solver.method = _check_choice(method, ("sd", "cg", "lbfgs", "newton-cg"),
+        problem.solver.method = _check_choice(method, ("auto", "ddp", "lbfgs", "cg", "sd", "newton-cg"),
                                               "--method")
     load_s = time.perf_counter() - t0
     folder = results_folder(problem, out)

@@ -165,9 +165,11 @@ class Phase(_Table):
 class Solver(_Table):
     """The optimiser and its stopping tests."""
 
-    method: Literal["sd", "cg", "lbfgs", "newton-cg"] = Field("lbfgs", description=(
-        'Descent method: "sd" (steepest descent), "cg" (conjugate gradient), '
-        '"lbfgs" (limited-memory BFGS) or "newton-cg".'))
+    method: Literal["auto", "ddp", "lbfgs", "cg", "sd", "newton-cg"] = Field("auto", description=(
+        'Method: "ddp" (stagewise Newton with feedback rollouts; fixed durations), '
+        '"lbfgs" (limited-memory BFGS), "cg" (conjugate gradient), "sd" (steepest '
+        'descent), "newton-cg" (truncated Newton), or "auto": "ddp" where it applies, '
+        'else "lbfgs".'))
     line_search: Literal["wolfe", "armijo", "brent"] = Field("wolfe", description=(
         'Line search: "wolfe" (strong Wolfe), "armijo" (backtracking) or "brent" (exact).'))
     max_iter: int = Field(1000, ge=0, strict=True, description="Iteration limit.")

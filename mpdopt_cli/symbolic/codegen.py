@@ -64,11 +64,23 @@ class Output:
 
 
 class _Printer(NumPyPrinter):
-    """numpy printer that keeps integer powers exact (x**2, not x**2.0)."""
+    """numpy printer that keeps integer powers exact.
+
+    Small integer powers become products: numba raises a complex number to
+    an integer through exp(k log z), which leaves an imaginary part of
+    ~1e-16 |z|^k on a negative real base and so ruins a complex step
+    (ε = 1e-30); a product is exact in both arithmetics.
+    """
+
+    #: Largest power written out as a product.
+    MAX_PRODUCT = 8
 
     def _print_Pow(self, expr, rational=False):
         if expr.exp.is_Integer and expr.exp.is_negative:
             return f"1/({self._print(expr.base ** (-expr.exp))})"
+        if expr.exp.is_Integer and 2 <= int(expr.exp) <= self.MAX_PRODUCT:
+            base = self.parenthesize(expr.base, 1000)  # atom or parenthesised
+            return "(" + "*".join([base] * int(expr.exp)) + ")"
         return super()._print_Pow(expr, rational=rational)
 
 

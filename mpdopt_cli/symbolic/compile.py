@@ -23,6 +23,8 @@ faster, with common subexpressions shared (see ``bench/``).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -130,11 +132,13 @@ def model_key(model: SymbolicModel) -> str:
     """Hash of everything the generated code depends on (not the numbers).
 
     Parameter values and x0 are run-time inputs, so a sweep over them reuses
-    the generated code; the expressions, the symbol order and the mpdopt
-    version are in the key.
+    the generated code; the expressions, the symbol order, the mpdopt
+    version and the code generator's own source are in the key (so a change
+    of the generator never meets code it wrote before).
     """
     from .. import __version__
-    parts = [__version__, repr([s.name for s in model.x]), repr([s.name for s in model.u]),
+    from . import codegen
+    parts = [__version__, Path(codegen.__file__).read_text(encoding="utf-8"), repr([s.name for s in model.x]), repr([s.name for s in model.u]),
              repr([s.name for s in model.p])]
     for ph in model.phases:
         parts += [sp.srepr(ph.rhs), sp.srepr(ph.mass), sp.srepr(ph.running),

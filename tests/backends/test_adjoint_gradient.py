@@ -124,9 +124,15 @@ def test_hessian_vector_product(case):
     assert q @ Hp == pytest.approx(p @ Hq, rel=1e-10)
 
 
-def test_numba_hessian_vector_product_matches_numpy():
+@pytest.mark.parametrize("case", [
+    dict(phases=2, descriptor=True, smoothing=True, optimize_duration=True),
+    # Phase 2 has th**3 at a negative th: an integer power must stay exact
+    # in complex arithmetic (numba's complex ** int is not).
+    dict(phases=3),
+], ids=_id)
+def test_numba_hessian_vector_product_matches_numpy(case):
     """The compiled backend's complex sweep gives the reference's H p."""
-    data = problem_dict(phases=2, descriptor=True, smoothing=True, optimize_duration=True)
+    data = problem_dict(**case)
     ref, fast = prepared(data, "numpy"), prepared(data, "numba")
     w = random_w(ref, seed=11)
     p = np.random.default_rng(2).standard_normal(w.size)

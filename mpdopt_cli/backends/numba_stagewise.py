@@ -1,0 +1,250 @@
+"""Stagewise derivatives, a Riccati recursion and a feedback rollout (numba).
+
+What the ``ddp`` method (:mod:`mpdopt_cli.optimize.ddp`) needs beyond one
+sweep, generated per model into a second module beside the sweep's (it
+imports that module's phase functions and RK4 kernels, so both integrate
+with the very same arithmetic):
+
+``stage_data``
+    For every step k of the horizon, the RK4 step map x_{k+1} = F_k(x_k, u_k)
+    linearised, A_k = ∂F/∂x and B_k = ∂F/∂u, and the Hessian of the step's
+    Hamiltonian H_k = ℓ_k + Φ_k + λ_{k+1}ᵀF_k with respect to (x_k, u_k),
+    where ℓ_k is the step's quadrature of L, Φ_k the point cost when step k
+    ends a phase (a function of F_k(x_k, u_k) and u_k) and λ_{k+1} the
+    adjoint of the nominal trajectory.  Each column is one complex step
+    (ε = 1e-30) through one RK4 step and its discrete adjoint, so A, B and
+    ∇²H are exact to round-off, not differenced.  The real parts give λ_k
+    and dJ/du_k.
+``riccati`` (:mod:`.riccati`, the same for every model)
+    The backward recursion of the stagewise Newton step (Dunn & Bertsekas,
+    JOTA 1989): the quadratic model Σ_k g_kᵀδu_k + ½ [δx; δu]ᵀ∇²H_k[δx; δu]
+    on the linearised dynamics δx_{k+1} = A_k δx_k + B_k δu_k, δx_0 = 0,
+    minimised by δu_k = k_k + K_k δx_k, with ∇²H_k + δI where the caller
+    asks for a shift, on the controls not held at a bound.
+``rollout``
+    The nonlinear forward pass u_k = clip(ū_k + α k_k + K_k (x_k − x̄_k)),
+    returning J of the new trajectory with the arithmetic of the sweep.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+from ..cache import cache_dir, write_text
+from ..symbolic.codegen import source_hash
+from .riccati import riccati
+
+_PHASE = '''
+@njit(cache=True)
+def stage_data_{i}(X, U, p, t0, h, te, lam, A, B, H, gu):
+    # X (N+1, n), U (N, m): the phase's nominal nodes and inputs.  lam (n,):
+    # the adjoint just after the phase's end, before its point-cost jump;
+    # overwritten with the adjoint at the phase's start.
+    N = U.shape[0]
+    n = X.shape[1]
+    m = U.shape[1]
+    eps = 1e-30
+    cdt = np.complex128
+    pc = p.astype(cdt)
+    hc = h + 0j
+    tec = te + 0j
+    xc = np.empty(n, cdt)
+    uc = np.empty((1, m), cdt)
+    Xc = np.empty((2, n), cdt)
+    S = np.empty((1, 4, n), cdt)
+    Kc = np.empty((1, 4, n), cdt)
+    Ls = np.empty((1, 4), cdt)
+    lamc = np.empty(n, cdt)
+    gUc = np.empty((1, m), cdt)
+    Phx = np.empty(n, cdt)
+    Phu = np.empty(m, cdt)
+    lam_new = np.empty(n)
+    for k in range(N - 1, -1, -1):
+        tk = t0 + k * h + 0j
+        for d in range(n + m):
+            for j in range(n):
+                xc[j] = X[k, j]
+            for r in range(m):
+                uc[0, r] = U[k, r]
+            if d < n:
+                xc[d] += 1j * eps
+            else:
+                uc[0, d - n] += 1j * eps
+            forward_{i}(xc, uc, pc, tk, hc, Xc, S, Kc, Ls)
+            for j in range(n):
+                col = Xc[1, j].imag / eps
+                if d < n:
+                    A[k, j, d] = col
+                else:
+                    B[k, j, d - n] = col
+            for j in range(n):
+                lamc[j] = lam[j]
+            for r in range(m):
+                gUc[0, r] = 0.0
+            if k == N - 1:
+                point_grad_{i}(Xc[1], uc[0], pc, tec, Phx, Phu)
+                for j in range(n):
+                    lamc[j] += Phx[j]
+            backward_{i}(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc)
+            if k == N - 1:
+                for r in range(m):
+                    gUc[0, r] += Phu[r]
+            for j in range(n):
+                H[k, j, d] = lamc[j].imag / eps
+            for r in range(m):
+                H[k, n + r, d] = gUc[0, r].imag / eps
+            if d == 0:
+                for j in range(n):
+                    lam_new[j] = lamc[j].real
+                for r in range(m):
+                    gu[k, r] = gUc[0, r].real
+        for j in range(n):
+            lam[j] = lam_new[j]
+'''
+
+
+
+
+def _horizon_source(model) -> str:
+    """``stage_data`` and ``rollout`` over all phases (unrolled, like ``sweep``)."""
+    P = len(model.phases)
+    r = [0]
+    for ph in model.phases:
+        r.append(r[-1] + ph.n_residual)
+    data = ["@njit(cache=True)",
+            "def stage_data(X, U, p, T, offs, A, B, H, gu):",
+            "    lam = np.zeros(X.shape[1])",
+            "    t0 = np.zeros(T.shape[0] + 1)",
+            "    for i in range(T.shape[0]):",
+            "        t0[i + 1] = t0[i] + T[i]"]
+    for i in range(P - 1, -1, -1):
+        data += [f"    a, b = offs[{i}], offs[{i + 1}]",
+                 f"    stage_data_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, t0[{i}], "
+                 f"T[{i}] / (b - a), t0[{i}] + T[{i}], lam, A[a:b], B[a:b], H[a:b], gu[a:b])"]
+    data.append("    return lam")
+    roll = ["@njit(cache=True)",
+            "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, offs, lo, hi, tw, Un, X, res):",
+            "    n = x0.shape[0]", "    m = Ub.shape[1]", "    ub = np.empty((1, m))",
+            "    J = 0.0", "    t0 = 0.0"]
+    for i in range(P):
+        prev = "x0" if i == 0 else f"X[offs[{i}] + {i - 1}]"
+        roll += [
+            f"    a, b = offs[{i}], offs[{i + 1}]",
+            f"    h = T[{i}] / (b - a)",
+            "    for j in range(n):",
+            f"        X[a + {i}, j] = {prev}[j]",
+            "    q = 0.0",
+            "    for k in range(b - a):",
+            f"        node = a + {i} + k",
+            "        for r in range(m):",
+            "            du = alpha * kff[a + k, r]",
+            "            for j in range(n):",
+            "                du += Kfb[a + k, r, j] * (X[node, j] - Xb[node, j])",
+            "            u = min(max(Ub[a + k, r] + du, lo[r]), hi[r])",
+            "            Un[a + k, r] = u",
+            "            ub[0, r] = u",
+            f"        q += forward_nt_{i}(X[node], ub, p, t0 + k * h, h, X[node:node + 2])",
+            f"    te = t0 + T[{i}]",
+            f"    Phi = point_{i}(X[b + {i}], Un[b - 1], p, te, res[{r[i]}:{r[i + 1]}])",
+            f"    J += q + Phi + tw * T[{i}]",
+            "    t0 = te",
+        ]
+    roll.append("    return J")
+    return "\n".join(data) + "\n\n\n" + "\n".join(roll) + "\n"
+
+
+def module_source(model, sweep_module: str) -> str:
+    """The generated module; ``sweep_module`` is the name of the sweep's module."""
+    P = len(model.phases)
+    names = [f"{f}_{i}" for i in range(P)
+             for f in ("forward", "forward_nt", "backward", "point", "point_grad")]
+    header = ('"""Generated by mpdopt from a compiled model; safe to delete."""\n'
+              "import math\nimport numpy as np\nfrom numba import njit\n"
+              f"from {sweep_module} import {', '.join(names)}\n")
+    phases = "".join(_PHASE.format(i=i) for i in range(P))
+    return header + phases + "\n\n" + _horizon_source(model)
+
+
+def load_module(model, sweep_module):
+    """Import (compile, or load from numba's cache) the stagewise module.
+
+    Parameters
+    ----------
+    model : CompiledModel
+    sweep_module : module
+        The sweep's generated module (:func:`.numba_backend.load_module`).
+    """
+    source = module_source(model, sweep_module.__name__)
+    name = f"mpdopt_ddp_{source_hash(source)}"
+    path = cache_dir() / f"{name}.py"
+    if not path.exists() or path.read_text() != source:
+        path = write_text(f"{name}.py", source)
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sys.modules[name] = module
+    return module
+
+
+class Stagewise:
+    """The stagewise kernels of one model with their buffers.
+
+    Parameters
+    ----------
+    model : CompiledModel
+    sweep_module : module
+        The generated sweep module whose functions the kernels call.
+    """
+
+    def __init__(self, model, sweep_module) -> None:
+        import numpy as np
+
+        self.module = load_module(model, sweep_module)
+        self.model = model
+        steps = [ph.steps for ph in model.phases]
+        self.offs = np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
+        K, P, n, m = int(self.offs[-1]), len(steps), model.n, model.m
+        self.A = np.zeros((K, n, n))
+        self.B = np.zeros((K, n, m))
+        self.H = np.zeros((K, n + m, n + m))
+        self.gu = np.zeros((K, m))
+        self.kff = np.zeros((K, m))
+        self.Kfb = np.zeros((K, m, n))
+        self.res = np.zeros(sum(ph.n_residual for ph in model.phases))
+        self.nodes = K + P
+        self.x0 = np.ascontiguousarray(model.x0, dtype=float)
+        self.time_weight = float(model.symbolic.time_weight)
+        self._warm()
+
+    def _warm(self) -> None:
+        """Compile (or load from numba's cache) every kernel now, at u = 0."""
+        import numpy as np
+
+        model = self.model
+        U = np.zeros((int(self.offs[-1]), model.m))
+        X = np.zeros((self.nodes, model.n))
+        T = np.array([ph.duration for ph in model.phases], float)
+        p = np.ascontiguousarray(model.p, dtype=float)
+        inf = np.full(model.m, np.inf)
+        with np.errstate(all="ignore"):
+            self.rollout(U.copy(), X, 0.0, T, p, -inf, inf, U, X)
+            self.data(U, X, T, p)
+            self.riccati(U, 1.0, -inf, inf)
+
+    def data(self, U, X, T, p):
+        """Fill A, B and ∇²H along the nominal (U, X); returns dJ/dU, shape (K, m)."""
+        self.module.stage_data(X, U, p, T, self.offs, self.A, self.B, self.H, self.gu)
+        return self.gu
+
+    def riccati(self, U, delta, lo, hi):
+        """The gains k, K with every ∇²H_k shifted by δI; (ok, d1, d2), see ``riccati``."""
+        return riccati(self.A, self.B, self.H, self.gu, float(delta), U, lo, hi,
+                       self.kff, self.Kfb)
+
+    def rollout(self, U, X, alpha, T, p, lo, hi, U_new, X_new) -> float:
+        """J of the feedback rollout of step ``alpha``, into ``U_new`` and ``X_new``."""
+        return self.module.rollout(self.x0, U, X, self.kff, self.Kfb, float(alpha), p, T,
+                                   self.offs, lo, hi, self.time_weight, U_new, X_new, self.res)

@@ -1,0 +1,175 @@
+"""The backward Riccati recursion of the stagewise Newton step (numba).
+
+The same code for every model (compiled once per machine, numba's cache):
+the quadratic model Σ_k g_kᵀδu_k + ½ [δx; δu]ᵀ(∇²H_k + δI)[δx; δu] on the
+linearised dynamics δx_{k+1} = A_k δx_k + B_k δu_k, δx_0 = 0, is minimised
+by δu_k = k_k + K_k δx_k (Dunn & Bertsekas, JOTA 63, 1989), on the controls
+not held at a bound.  Plain loops: the blocks are a few rows wide, where
+BLAS calls would cost more than the arithmetic.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def riccati(A, B, H, gu, delta, U, lo, hi, kff, Kfb):
+    """Gains of the Newton step, written into ``kff`` and ``Kfb``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (K, n, n)
+        ∂x_{k+1}/∂x_k of every step.
+    B : ndarray, shape (K, n, m)
+        ∂x_{k+1}/∂u_k.
+    H : ndarray, shape (K, n + m, n + m)
+        ∇²H_k with respect to (x_k, u_k).
+    gu : ndarray, shape (K, m)
+        dJ/du_k.
+    delta : float
+        Shift δ added to every ∇²H_k's diagonal (0: the exact model).
+    U : ndarray, shape (K, m)
+        The nominal inputs (a component at a bound of ``lo``/``hi`` that
+        the model's gradient pushes against is held there).
+    lo, hi : ndarray, shape (m,)
+        Input bounds (±inf: none).
+    kff : ndarray, shape (K, m)
+        Out: feed-forward k_k.
+    Kfb : ndarray, shape (K, m, n)
+        Out: feedback K_k.
+
+    Returns
+    -------
+    ok : bool
+        False when some Q_uu is not positive definite (the model has no
+        minimum: raise δ).
+    d1, d2 : float
+        The model's change for a step α is α d1 + α² d2.
+    """
+    Kn = B.shape[0]
+    n = B.shape[1]
+    m = B.shape[2]
+    S = np.zeros((n, n))
+    s = np.zeros(n)
+    SA = np.empty((n, n))
+    SB = np.empty((n, m))
+    Qxx = np.empty((n, n))
+    Quu = np.empty((m, m))
+    Qux = np.empty((m, n))
+    qx = np.empty(n)
+    qu = np.empty(m)
+    L = np.empty((m, m))
+    free = np.empty(m, np.bool_)
+    idx = np.empty(m, np.int64)
+    rhs = np.empty(n + 1)
+    d1 = 0.0
+    d2 = 0.0
+    for k in range(Kn - 1, -1, -1):
+        for a in range(n):
+            for b in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += S[a, c] * A[k, c, b]
+                SA[a, b] = acc
+            for b in range(m):
+                acc = 0.0
+                for c in range(n):
+                    acc += S[a, c] * B[k, c, b]
+                SB[a, b] = acc
+        for a in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += A[k, c, a] * s[c]
+            qx[a] = acc
+            for b in range(a, n):
+                acc = 0.5 * (H[k, a, b] + H[k, b, a]) + (delta if a == b else 0.0)
+                for c in range(n):
+                    acc += A[k, c, a] * SA[c, b]
+                Qxx[a, b] = acc
+                Qxx[b, a] = acc
+        for a in range(m):
+            acc = gu[k, a]
+            for c in range(n):
+                acc += B[k, c, a] * s[c]
+            qu[a] = acc
+            for b in range(a, m):
+                acc = 0.5 * (H[k, n + a, n + b] + H[k, n + b, n + a]) + (
+                    delta if a == b else 0.0)
+                for c in range(n):
+                    acc += B[k, c, a] * SB[c, b]
+                Quu[a, b] = acc
+                Quu[b, a] = acc
+            for b in range(n):
+                acc = 0.5 * (H[k, n + a, b] + H[k, b, n + a])
+                for c in range(n):
+                    acc += B[k, c, a] * SA[c, b]
+                Qux[a, b] = acc
+        # Controls held at a bound that the gradient pushes against stay put.
+        nf = 0
+        for a in range(m):
+            held = (U[k, a] <= lo[a] and qu[a] > 0.0) or (U[k, a] >= hi[a] and qu[a] < 0.0)
+            free[a] = not held
+            if not held:
+                idx[nf] = a
+                nf += 1
+        # Cholesky of the free block of Q_uu (δ already added).
+        for a in range(nf):
+            for b in range(a + 1):
+                acc = Quu[idx[a], idx[b]]
+                for c in range(b):
+                    acc -= L[a, c] * L[b, c]
+                if a == b:
+                    if not (acc > 0.0):
+                        return False, 0.0, 0.0
+                    L[a, a] = math.sqrt(acc)
+                else:
+                    L[a, b] = acc / L[b, b]
+        for a in range(m):
+            kff[k, a] = 0.0
+            for b in range(n):
+                Kfb[k, a, b] = 0.0
+        # Solve (L Lᵀ) [k K] = -[q_u Q_ux] column by column.
+        for col in range(n + 1):
+            for a in range(nf):
+                acc = -(qu[idx[a]] if col == n else Qux[idx[a], col])
+                for c in range(a):
+                    acc -= L[a, c] * rhs[c]
+                rhs[a] = acc / L[a, a]
+            for a in range(nf - 1, -1, -1):
+                acc = rhs[a]
+                for c in range(a + 1, nf):
+                    acc -= L[c, a] * rhs[c]
+                rhs[a] = acc / L[a, a]
+            for a in range(nf):
+                if col == n:
+                    kff[k, idx[a]] = rhs[a]
+                else:
+                    Kfb[k, idx[a], col] = rhs[a]
+        # V'' and V' of the step:
+        # S = Qxx + KᵀQuuK + KᵀQux + QuxᵀK,  s = qx + KᵀQuu k + Kᵀq_u + Quxᵀk.
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += Quu[a, b] * kff[k, b]
+            d1 += kff[k, a] * qu[a]
+            d2 += 0.5 * kff[k, a] * acc
+        for a in range(n):
+            acc = qx[a]
+            for r in range(m):
+                t = qu[r]
+                for c in range(m):
+                    t += Quu[r, c] * kff[k, c]
+                acc += Kfb[k, r, a] * t + Qux[r, a] * kff[k, r]
+            s[a] = acc
+            for b in range(a, n):
+                acc = Qxx[a, b]
+                for r in range(m):
+                    t = Qux[r, b]
+                    for c in range(m):
+                        t += Quu[r, c] * Kfb[k, c, b]
+                    acc += Kfb[k, r, a] * t + Qux[r, a] * Kfb[k, r, b]
+                S[a, b] = acc
+                S[b, a] = acc
+    return True, d1, d2

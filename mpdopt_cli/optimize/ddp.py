@@ -1,0 +1,201 @@
+"""Stagewise Newton with feedback rollouts (``method = "ddp"``).
+
+Single shooting with the structure of the problem kept: each iteration
+
+1. linearises every RK4 step and takes the exact Hessian of every step's
+   Hamiltonian along the current trajectory (complex steps through one RK4
+   step and its adjoint, :mod:`mpdopt_cli.backends.numba_stagewise`);
+2. runs the Riccati recursion of the stagewise Newton step (Dunn &
+   Bertsekas 1989) on the controls not held at a bound, with every step's
+   Hessian shifted by δI where the model is not convex (Ipopt's inertia
+   correction: the smallest δ of its schedule for which every Q_uu is
+   positive definite, i.e. the reduced Hessian is);
+3. rolls the step out through the nonlinear dynamics with the recursion's
+   feedback, u_k = clip(ū_k + α k_k + K_k (x_k − x̄_k)), trying α = 1, ½, ¼…
+   until J falls by at least ``c1`` of the model's prediction (Jacobson &
+   Mayne's DDP forward pass);
+4. when no α gives that decrease, raises δ (shorter, more gradient-like
+   steps) and tries again.
+
+Near the optimum with δ = 0 and α = 1 this is Newton's method on J(U) (the
+feedback only changes the path by O(|δu|²)): quadratic convergence, at
+O(N (n + m)³) per iteration.  The feedback keeps far-off steps on the
+nonlinear trajectory, which is what lets it cross a swing-up in tens of
+iterations where the same Newton direction along a straight line in U stalls.
+
+Durations are held fixed (the method raises for optimised durations) and the
+inputs must be the decision variables (not node values of bounded smoothed
+controls).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import OptimizeResult
+
+from ..errors import ProblemError
+from .base import outcome
+from .bounds import Box
+
+#: Inertia correction δ: first trial, smallest and largest (Ipopt's defaults).
+DELTA_0, DELTA_MIN, DELTA_MAX = 1e-4, 1e-20, 1e40
+#: Step lengths of the forward pass.
+ALPHAS = tuple(0.5 ** j for j in range(12))
+
+
+def applicable(layout) -> str | None:
+    """Why ``ddp`` cannot run on this layout, or None when it can."""
+    if layout.free:
+        return "it keeps phase durations fixed, and this problem optimises them"
+    if layout.node_controls:
+        return "it works on the model's inputs, and bounded smoothed controls are node values"
+    if layout.m == 0:
+        return "the problem has no controls"
+    return None
+
+
+def stagewise_for(layout):
+    """The (cached) stagewise kernels of the layout's model."""
+    kernels = getattr(layout, "_stagewise", None)
+    if kernels is None:
+        from ..backends.numba_backend import load_module as load_sweep
+        from ..backends.numba_stagewise import Stagewise
+
+        backend = layout.backend
+        sweep = getattr(backend, "module", None) or load_sweep(layout.model)[0]
+        kernels = layout._stagewise = Stagewise(layout.model, sweep)
+    return kernels
+
+
+def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
+             bounds=None, callback=None, options: dict | None = None,
+             **_unused) -> OptimizeResult:
+    """Minimise J over the layout's decision vector by stagewise Newton.
+
+    Parameters
+    ----------
+    layout : Layout
+        Decision vector of the problem (its ``p`` is passed to every kernel,
+        so a scaled penalty is seen).
+    w0 : ndarray, shape (layout.size,)
+        Initial guess (projected onto the bounds).
+    max_iter, tol, gtol, bounds, callback
+        As :func:`mpdopt_cli.optimize.minimize`.
+    options : dict, optional
+        ``c1`` (sufficient decrease, fraction of the predicted one) and
+        ``roundoff`` of :data:`mpdopt_cli.optimize.base.OPTIONS`.
+
+    Returns
+    -------
+    OptimizeResult
+        The fields of :func:`mpdopt_cli.optimize.minimize`'s result, with
+        ``nhev`` the number of stagewise Hessians formed.
+    """
+    why = applicable(layout)
+    if why is not None:
+        raise ProblemError(f'method "ddp" does not apply: {why}; use "lbfgs"',
+                           path="solver.method")
+    opts = options or {}
+    c1 = float(opts.get("c1", 1e-4))
+    roundoff = float(opts.get("roundoff", 1e-14))
+    kern = stagewise_for(layout)
+    m, K = layout.m, int(kern.offs[-1])
+    box = Box(layout.size, bounds)
+    lo = np.full(m, -np.inf) if bounds is None else np.asarray(bounds[0], float)[:m].copy()
+    hi = np.full(m, np.inf) if bounds is None else np.asarray(bounds[1], float)[:m].copy()
+    T = np.ascontiguousarray(layout.durations0, float)
+    p = np.ascontiguousarray(layout.p, float)
+    U = np.ascontiguousarray(box.project(np.asarray(w0, float)).reshape(K, m))
+    X = np.zeros((kern.nodes, layout.model.n))
+    U_try, X_try = np.empty_like(U), np.empty_like(X)
+    kern.kff[:] = 0.0
+    kern.Kfb[:] = 0.0
+    with np.errstate(all="ignore"):
+        f = kern.rollout(U.copy(), X, 0.0, T, p, lo, hi, U, X)
+    st = {"nit": 0, "f": f, "g": None, "pg": None, "nhev": 0}
+    costs, steps = [f], []
+
+    def finish(key, **values):
+        status, success, message = outcome(key, **values)
+        g = st["g"]
+        pg = st["pg"]
+        return OptimizeResult(
+            x=U.reshape(-1).copy(), fun=float(st["f"]),
+            jac=None if g is None else g.reshape(-1).copy(), nit=st["nit"],
+            nfev=layout.nfev, njev=st["nhev"], nhev=st["nhev"], status=status,
+            success=success, message=message, cost_history=costs, step_history=steps,
+            gradient_norm=float(np.max(np.abs(pg))) if pg is not None and pg.size else np.nan,
+            method="ddp", line_search="rollout")
+
+    if not np.isfinite(f):
+        st["f"] = np.nan
+        return finish("nonfinite_x0")
+    delta_last = 0.0
+    try:
+        while True:
+            with np.errstate(all="ignore"):
+                g = kern.data(U, X, T, p).copy()
+            st["nhev"] += 1
+            layout.nfev += 1
+            w = U.reshape(-1)
+            pg = box.projected_gradient(w, g.reshape(-1))
+            st.update(g=g, pg=pg)
+            gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
+            if not np.isfinite(gnorm):
+                return finish("line_search", nit=st["nit"], reason="non-finite derivatives",
+                              gnorm=gnorm)
+            if st["nit"] and callback is not None:
+                try:
+                    callback(OptimizeResult(x=w.copy(), fun=f, jac=g.reshape(-1).copy(),
+                                            nit=st["nit"], step=steps[-1],
+                                            gradient_norm=gnorm))
+                except StopIteration:
+                    return finish("callback")
+            if gnorm < gtol or gnorm == 0:
+                if gnorm < gtol:
+                    return finish("gtol", gnorm=gnorm, gtol=float(gtol))
+                return finish("stationary")
+            if st["nit"] and tol > 0 and costs[-2] - costs[-1] < tol:
+                return finish("tol", decrease=float(costs[-2] - costs[-1]), tol=float(tol))
+            if st["nit"] >= max_iter:
+                return finish("max_iter", max_iter=max_iter)
+            # Inertia correction as Ipopt's (Wächter & Biegler 2006, §3.1):
+            # δ = 0 first; else from δ_last / 3 (or DELTA_0), ×100 the first
+            # time and ×8 after, until every Q_uu is positive definite.  A
+            # rollout that finds no decrease raises δ too (shorter, more
+            # gradient-like steps).
+            delta = 0.0
+            accepted = False
+            while not accepted:
+                ok, d1, d2 = kern.riccati(U, delta, lo, hi)
+                if ok:
+                    for alpha in ALPHAS:
+                        with np.errstate(all="ignore"):
+                            f_new = kern.rollout(U, X, alpha, T, p, lo, hi, U_try, X_try)
+                        layout.nfev += 1
+                        predicted = -(alpha * d1 + alpha * alpha * d2)
+                        if np.isfinite(f_new) and f_new < f and f - f_new >= c1 * predicted:
+                            accepted = True
+                            break
+                    if accepted:
+                        break
+                    if -(d1 + d2) <= roundoff * max(abs(f), 1e-300):
+                        return finish("roundoff")
+                if delta == 0.0:
+                    delta = DELTA_0 if delta_last == 0.0 else max(DELTA_MIN, delta_last / 3.0)
+                else:
+                    delta *= 100.0 if delta_last == 0.0 else 8.0
+                if delta > DELTA_MAX:
+                    return finish("line_search", nit=st["nit"], gnorm=gnorm,
+                                  reason="no decrease along the rollout" if ok else
+                                  "no positive definite Newton model")
+            if delta > 0.0:
+                delta_last = delta
+            U, U_try = U_try, U
+            X, X_try = X_try, X
+            f = float(f_new)
+            st.update(nit=st["nit"] + 1, f=f)
+            costs.append(f)
+            steps.append(alpha)
+    except KeyboardInterrupt:
+        return finish("interrupted")
