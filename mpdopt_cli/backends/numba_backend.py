@@ -84,18 +84,22 @@ def forward_{i}(x0, U, p, t0, h, X, S, K, Ls):
 
 @njit(cache=True)
 def backward_{i}(S, K, Ls, U, p, t0, h, lam, gU):
-    N = U.shape[0]
     n = lam.shape[0]
     m = U.shape[1]
     dt = lam.dtype
-    fx = np.empty((n, n), dt)
-    fu = np.empty((n, m), dt)
-    ft = np.empty(n, dt)
-    Lx = np.empty(n, dt)
-    Lu = np.empty(m, dt)
-    kbar = np.empty((4, n), dt)
-    Xb = np.empty(n, dt)
-    lam_new = np.empty(n, dt)
+    return backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, np.empty((n, n), dt),
+                           np.empty((n, m), dt), np.empty(n, dt), np.empty(n, dt),
+                           np.empty(m, dt), np.empty((4, n), dt), np.empty(n, dt),
+                           np.empty(n, dt))
+
+
+@njit(cache=True)
+def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, fx, fu, ft, Lx, Lu, kbar, Xb, lam_new):
+    # backward_{i} with its work arrays passed in (callers that run it one
+    # step at a time allocate them once).
+    N = U.shape[0]
+    n = lam.shape[0]
+    m = U.shape[1]
     hbar = 0.0 * lam[0]
     sbar = 0.0 * lam[0]
     for k in range(N - 1, -1, -1):

@@ -112,7 +112,7 @@ CASES = [
     ("horizon-negative", "name =", "horizon = -1.0\nname =", "horizon", "must be > 0"),
     ("time-weight", "name =", "time_weight = -1\nname =", "time_weight", "must be >= 0"),
     ("method", None, '[solver]\nmethod = "gd"\n', "solver.method",
-     "expected 'sd', 'cg', 'lbfgs' or 'newton-cg'"),
+     "expected 'auto', 'ddp', 'lbfgs', 'cg', 'sd' or 'newton-cg'"),
     ("line-search", None, '[solver]\nline_search = "wolf"\n', "solver.line_search",
      "(did you mean 'wolfe'?)"),
     ("max-iter", None, "[solver]\nmax_iter = -1\n", "solver.max_iter", "must be >= 0"),

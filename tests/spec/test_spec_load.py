@@ -24,7 +24,7 @@ def test_minimal_problem_loads_with_defaults(write, minimal_toml):
     assert p.parameters == {"k": 2.0, "c": "k/4"}
     assert p.phase_names == ["phase1"]
     assert p.smoothing_enabled is False
-    assert p.solver.method == "lbfgs" and p.solver.line_search == "wolfe"
+    assert p.solver.method == "auto" and p.solver.line_search == "wolfe"
     assert p.solver.max_iter == 1000 and p.solver.tol == 1e-10 and p.solver.gtol == 1e-8
     assert p.solver.memory == 30 and p.solver.backend == "auto"
     assert p.output.dir is None and p.output.animation is False
