@@ -29,6 +29,7 @@ def main(path: str) -> None:
     first_eval_s = time.perf_counter() - t
     print(json.dumps({"import_s": import_s, "load_s": load_s, "compile_s": prep.compile_s,
                       "backend_s": getattr(prep.backend, "compile_time", float("nan")),
+                      "kernels_s": prep.kernels_s,
                       "cold": bool(getattr(prep.backend, "cold", False)),
                       "first_eval_s": first_eval_s}))
 

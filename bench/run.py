@@ -69,8 +69,12 @@ def section_solve(paths: list[Path], cap: int) -> tuple[str, dict]:
                                                else ())
             for method in methods:
                 limit = None if method == "lbfgs" else min(cap, prep.problem.solver.max_iter)
-                res, _ = repeated(lambda: solve(prep, method=method, max_iter=limit),
+                runs = []
+                res, _ = repeated(lambda: runs.append(solve(prep, method=method,
+                                                            max_iter=limit)) or runs[-1],
                                   min_total_s=0.5, max_repeats=5)
+                # the median solve_s of the repeats (one run is at the mercy of the machine)
+                res.timings["solve_s"] = float(np.median([r.timings["solve_s"] for r in runs]))
                 results[method] = res
         except Exception as err:  # report and go on: one bad file must not stop the bench
             notes.append(f"- `{name}` skipped: mpdopt could not solve it "
@@ -99,7 +103,8 @@ def section_solve(paths: list[Path], cap: int) -> tuple[str, dict]:
         for method in methods:
             res = results[method]
             t = res.timings["solve_s"]
-            rows.append([name, f"mpdopt {method} ({ls})", res.nit, res.nfev, _converged(res),
+            search = "rollout" if method == "ddp" else ls
+            rows.append([name, f"mpdopt {method} ({search})", res.nit, res.nfev, _converged(res),
                          fmt_s(t), fmt_s(t / max(res.nit, 1)), f"{res.cost:.10g}",
                          (f"{t / ref.solve_s:.3g}" if res.success else
                           f"({t / ref.solve_s:.3g} at the cap)") if ref else "n/a",
@@ -205,11 +210,13 @@ def section_compile(paths: list[Path]) -> str:
                 wall = time.perf_counter() - start
                 r = json.loads(out.stdout.strip().splitlines()[-1])
                 rows.append([path.stem, label, fmt_s(r["import_s"]), fmt_s(r["load_s"]),
-                             fmt_s(r["compile_s"] - r["backend_s"]), fmt_s(r["backend_s"]),
+                             fmt_s(r["compile_s"] - r["backend_s"] - r["kernels_s"]),
+                             fmt_s(r["backend_s"]), fmt_s(r["kernels_s"]),
                              fmt_s(r["compile_s"]), fmt_s(r["first_eval_s"]), fmt_s(wall),
                              "yes" if r["cold"] else "no"])
     return table(["problem", "run", "import mpdopt", "load file", "sympy model + codegen",
-                  "numba backend", "compile_s (total)", "first evaluation", "process wall",
+                  "numba backend (sweep)", "ddp kernels", "compile_s (total)",
+                  "first evaluation", "process wall",
                   "module written"], rows)
 
 

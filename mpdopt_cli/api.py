@@ -53,8 +53,12 @@ class Prepared:
         sym = self.compiled.symbolic
         bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
         self.layout = Layout(self.backend, node_controls=sym.smoothing and bounded)
+        #: Seconds of that spent on the ddp method's kernels (0 when not used).
+        self.kernels_s = 0.0
         if self.method == "ddp":  # its kernels too, so compile time is counted here
+            t = time.perf_counter()
             ddp.stagewise_for(self.layout)
+            self.kernels_s = time.perf_counter() - t
         self.compile_s = time.perf_counter() - start
 
     @property
