@@ -37,18 +37,21 @@ from .riccati import riccati
 
 _PHASE = '''
 @njit(cache=True)
-def stage_data_{i}(X, U, p, t0, h, te, lam, A, B, H, gu):
-    # X (N+1, n), U (N, m): the phase's nominal nodes and inputs.  lam (n,):
-    # the adjoint just after the phase's end, before its point-cost jump;
-    # overwritten with the adjoint at the phase's start.
+def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
+    # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
+    # phase durations.  nth: 0, or P when the durations are states of the
+    # recursion (directions and rows ordered x, T, u).  lam (n,): the adjoint
+    # just after the phase's end, before its point-cost jump; overwritten
+    # with the adjoint at the phase's start.
     N = U.shape[0]
     n = X.shape[1]
     m = U.shape[1]
+    na = n + nth
     eps = 1e-30
     cdt = np.complex128
     pc = p.astype(cdt)
-    hc = h + 0j
-    tec = te + 0j
+    Tc = np.empty(T.shape[0], cdt)
+    gth = np.empty(max(nth, 1), cdt)
     xc = np.empty(n, cdt)
     uc = np.empty((1, m), cdt)
     Xc = np.empty((2, n), cdt)
@@ -70,45 +73,70 @@ def stage_data_{i}(X, U, p, t0, h, te, lam, A, B, H, gu):
     w_Xb = np.empty(n, cdt)
     w_lam = np.empty(n, cdt)
     for k in range(N - 1, -1, -1):
-        tk = t0 + k * h + 0j
-        for d in range(n + m):
+        for d in range(na + m):
+            for j in range(T.shape[0]):
+                Tc[j] = T[j]
             for j in range(n):
                 xc[j] = X[k, j]
             for r in range(m):
                 uc[0, r] = U[k, r]
             if d < n:
                 xc[d] += 1j * eps
+            elif d < na:
+                Tc[d - n] += 1j * eps
             else:
-                uc[0, d - n] += 1j * eps
+                uc[0, d - na] += 1j * eps
+            # h = T_i / N_i, the step's start t0_i + k h, the phase's end t0_i + T_i
+            t0c = 0.0 * Tc[0]
+            for j in range({i}):
+                t0c += Tc[j]
+            hc = Tc[{i}] / N
+            tk = t0c + k * hc
+            tec = t0c + Tc[{i}]
             forward_{i}(xc, uc, pc, tk, hc, Xc, S, Kc, Ls)
             for j in range(n):
                 col = Xc[1, j].imag / eps
-                if d < n:
+                if d < na:
                     A[k, j, d] = col
                 else:
-                    B[k, j, d - n] = col
+                    B[k, j, d - na] = col
             for j in range(n):
                 lamc[j] = lam[j]
             for r in range(m):
                 gUc[0, r] = 0.0
+            eb = 0.0 * Tc[0]
             if k == N - 1:
-                point_grad_{i}(Xc[1], uc[0], pc, tec, Phx, Phu)
+                eb = point_grad_{i}(Xc[1], uc[0], pc, tec, Phx, Phu)
                 for j in range(n):
                     lamc[j] += Phx[j]
-            backward_ws_{i}(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc, w_fx, w_fu, w_ft, w_Lx,
-                            w_Lu, w_kbar, w_Xb, w_lam)
+            hb, sb = backward_ws_{i}(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc, w_fx, w_fu, w_ft,
+                                     w_Lx, w_Lu, w_kbar, w_Xb, w_lam)
             if k == N - 1:
                 for r in range(m):
                     gUc[0, r] += Phu[r]
+            # ∂H_k/∂T_j through h (j = i), the step's start (j <= i) and the end time
+            for j in range(nth):
+                g = 0.0 * Tc[0]
+                if j == {i}:
+                    g += (hb + k * sb) / N
+                elif j < {i}:
+                    g += sb
+                if j <= {i}:
+                    g += eb
+                gth[j] = g
             for j in range(n):
                 H[k, j, d] = lamc[j].imag / eps
+            for j in range(nth):
+                H[k, n + j, d] = gth[j].imag / eps
             for r in range(m):
-                H[k, n + r, d] = gUc[0, r].imag / eps
+                H[k, na + r, d] = gUc[0, r].imag / eps
             if d == 0:
                 for j in range(n):
                     lam_new[j] = lamc[j].real
                 for r in range(m):
                     gu[k, r] = gUc[0, r].real
+                for j in range(nth):
+                    gx[k, n + j] = gth[j].real
         for j in range(n):
             lam[j] = lam_new[j]
 '''
@@ -123,18 +151,15 @@ def _horizon_source(model) -> str:
     for ph in model.phases:
         r.append(r[-1] + ph.n_residual)
     data = ["@njit(cache=True)",
-            "def stage_data(X, U, p, T, offs, A, B, H, gu):",
-            "    lam = np.zeros(X.shape[1])",
-            "    t0 = np.zeros(T.shape[0] + 1)",
-            "    for i in range(T.shape[0]):",
-            "        t0[i + 1] = t0[i] + T[i]"]
+            "def stage_data(X, U, p, T, offs, nth, A, B, H, gu, gx):",
+            "    lam = np.zeros(X.shape[1])"]
     for i in range(P - 1, -1, -1):
         data += [f"    a, b = offs[{i}], offs[{i + 1}]",
-                 f"    stage_data_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, t0[{i}], "
-                 f"T[{i}] / (b - a), t0[{i}] + T[{i}], lam, A[a:b], B[a:b], H[a:b], gu[a:b])"]
+                 f"    stage_data_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, nth, lam, A[a:b], "
+                 "B[a:b], H[a:b], gu[a:b], gx[a:b])"]
     data.append("    return lam")
     roll = ["@njit(cache=True)",
-            "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, offs, lo, hi, tw, Un, X, res):",
+            "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
             "    n = x0.shape[0]", "    m = Ub.shape[1]", "    ub = np.empty((1, m))",
             "    J = 0.0", "    t0 = 0.0"]
     for i in range(P):
@@ -149,6 +174,8 @@ def _horizon_source(model) -> str:
             f"        node = a + {i} + k",
             "        for r in range(m):",
             "            du = alpha * kff[a + k, r]",
+            "            for j in range(Kfb.shape[2] - n):",
+            "                du += Kfb[a + k, r, n + j] * dT[j]",
             "            for j in range(n):",
             "                du += Kfb[a + k, r, j] * (X[node, j] - Xb[node, j])",
             "            u = min(max(Ub[a + k, r] + du, lo[r]), hi[r])",
@@ -207,9 +234,13 @@ class Stagewise:
     model : CompiledModel
     sweep_module : module
         The generated sweep module whose functions the kernels call.
+    durations : bool
+        Carry the P phase durations as extra states of the recursion
+        (constant along the horizon, free at the start), so that a Newton
+        step also moves them.
     """
 
-    def __init__(self, model, sweep_module) -> None:
+    def __init__(self, model, sweep_module, durations: bool = False) -> None:
         import numpy as np
 
         self.module = load_module(model, sweep_module)
@@ -217,12 +248,18 @@ class Stagewise:
         steps = [ph.steps for ph in model.phases]
         self.offs = np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
         K, P, n, m = int(self.offs[-1]), len(steps), model.n, model.m
-        self.A = np.zeros((K, n, n))
-        self.B = np.zeros((K, n, m))
-        self.H = np.zeros((K, n + m, n + m))
+        self.nth = P if durations else 0
+        na = n + self.nth
+        self.A = np.zeros((K, na, na))
+        self.A[:, n:, n:] = np.eye(self.nth)  # dT/dt = 0
+        self.B = np.zeros((K, na, m))
+        self.H = np.zeros((K, na + m, na + m))
         self.gu = np.zeros((K, m))
+        self.gx = np.zeros((K, na))  # the stage terms ∂H_k/∂T (0 on x)
         self.kff = np.zeros((K, m))
-        self.Kfb = np.zeros((K, m, n))
+        self.Kfb = np.zeros((K, m, na))
+        self.S0 = np.zeros((na, na))
+        self.s0 = np.zeros(na)
         self.res = np.zeros(sum(ph.n_residual for ph in model.phases))
         self.nodes = K + P
         self.x0 = np.ascontiguousarray(model.x0, dtype=float)
@@ -245,16 +282,35 @@ class Stagewise:
             self.riccati(U, 1.0, -inf, inf)
 
     def data(self, U, X, T, p):
-        """Fill A, B and ∇²H along the nominal (U, X); returns dJ/dU, shape (K, m)."""
-        self.module.stage_data(X, U, p, T, self.offs, self.A, self.B, self.H, self.gu)
+        """Fill A, B, ∇²H and the duration terms along the nominal (U, X).
+
+        Returns
+        -------
+        ndarray, shape (K, m)
+            dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
+        """
+        self.module.stage_data(X, U, p, T, self.offs, self.nth, self.A, self.B, self.H,
+                               self.gu, self.gx)
         return self.gu
 
     def riccati(self, U, delta, lo, hi):
-        """The gains k, K with every ∇²H_k shifted by δI; (ok, d1, d2), see ``riccati``."""
-        return riccati(self.A, self.B, self.H, self.gu, float(delta), U, lo, hi,
-                       self.kff, self.Kfb)
+        """The gains k, K with every ∇²H_k shifted by δI; (ok, d1, d2), see ``riccati``.
 
-    def rollout(self, U, X, alpha, T, p, lo, hi, U_new, X_new) -> float:
-        """J of the feedback rollout of step ``alpha``, into ``U_new`` and ``X_new``."""
-        return self.module.rollout(self.x0, U, X, self.kff, self.Kfb, float(alpha), p, T,
-                                   self.offs, lo, hi, self.time_weight, U_new, X_new, self.res)
+        Also leaves the model's value at the start, ½ δξᵀ S0 δξ + s0ᵀ δξ over
+        the augmented start state ξ = (x, T), in ``S0`` and ``s0``.
+        """
+        return riccati(self.A, self.B, self.H, self.gu, self.gx, float(delta), U, lo, hi,
+                       self.kff, self.Kfb, self.S0, self.s0)
+
+    def rollout(self, U, X, alpha, T, p, lo, hi, U_new, X_new, dT=None) -> float:
+        """J of the feedback rollout of step ``alpha``, into ``U_new`` and ``X_new``.
+
+        ``T`` are the durations to integrate with; ``dT`` their change from the
+        nominal, fed back through the gains' duration columns.
+        """
+        import numpy as np
+
+        dT = np.zeros(len(T)) if dT is None else np.ascontiguousarray(dT, float)
+        return self.module.rollout(self.x0, U, X, self.kff, self.Kfb, float(alpha), p,
+                                   np.ascontiguousarray(T, float), dT, self.offs, lo, hi,
+                                   self.time_weight, U_new, X_new, self.res)

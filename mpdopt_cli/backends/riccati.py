@@ -15,7 +15,7 @@ from numba import njit
 
 
 @njit(cache=True)
-def riccati(A, B, H, gu, delta, U, lo, hi, kff, Kfb):
+def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
     """Gains of the Newton step, written into ``kff`` and ``Kfb``.
 
     Parameters
@@ -28,6 +28,9 @@ def riccati(A, B, H, gu, delta, U, lo, hi, kff, Kfb):
         ∇²H_k with respect to (x_k, u_k).
     gu : ndarray, shape (K, m)
         dJ/du_k.
+    gx : ndarray, shape (K, n)
+        The stage's linear term on the state (0 on the model's states, whose
+        gradient the costate carries; ∂H_k/∂T on duration states).
     delta : float
         Shift δ added to every ∇²H_k's diagonal (0: the exact model).
     U : ndarray, shape (K, m)
@@ -39,6 +42,8 @@ def riccati(A, B, H, gu, delta, U, lo, hi, kff, Kfb):
         Out: feed-forward k_k.
     Kfb : ndarray, shape (K, m, n)
         Out: feedback K_k.
+    S0, s0 : ndarray, shapes (n, n) and (n,)
+        Out: the model's value at the start, ½ δxᵀS0δx + s0ᵀδx.
 
     Returns
     -------
@@ -79,7 +84,7 @@ def riccati(A, B, H, gu, delta, U, lo, hi, kff, Kfb):
                     acc += S[a, c] * B[k, c, b]
                 SB[a, b] = acc
         for a in range(n):
-            acc = 0.0
+            acc = gx[k, a]
             for c in range(n):
                 acc += A[k, c, a] * s[c]
             qx[a] = acc
@@ -172,4 +177,8 @@ def riccati(A, B, H, gu, delta, U, lo, hi, kff, Kfb):
                     acc += Kfb[k, r, a] * t + Qux[r, a] * Kfb[k, r, b]
                 S[a, b] = acc
                 S[b, a] = acc
+    for a in range(n):
+        s0[a] = s[a]
+        for b in range(n):
+            S0[a, b] = S[a, b]
     return True, d1, d2

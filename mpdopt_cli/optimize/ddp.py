@@ -23,9 +23,13 @@ O(N (n + m)³) per iteration.  The feedback keeps far-off steps on the
 nonlinear trajectory, which is what lets it cross a swing-up in tens of
 iterations where the same Newton direction along a straight line in U stalls.
 
-Durations are held fixed (the method raises for optimised durations) and the
-inputs must be the decision variables (not node values of bounded smoothed
-controls).
+Optimised durations are states of the recursion: constant along the
+horizon, free at its start, so that the Newton step moves them together with
+the controls (dx_{k+1}/dT from the same complex steps); with a fixed horizon
+the step is taken in the layout's duration variables z through the exact
+projection T = P(z) (locally affine) and the consistency term's Gauss-Newton
+Hessian.  The inputs must be the decision variables (the method does not
+take the node values of bounded smoothed controls).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import OptimizeResult
 
+from ..backends.layout import project_durations
 from ..errors import ProblemError
 from .base import outcome
 from .bounds import Box
@@ -45,8 +50,6 @@ ALPHAS = tuple(0.5 ** j for j in range(12))
 
 def applicable(layout) -> str | None:
     """Why ``ddp`` cannot run on this layout, or None when it can."""
-    if layout.free:
-        return "it keeps phase durations fixed, and this problem optimises them"
     if layout.node_controls:
         return "it works on the model's inputs, and bounded smoothed controls are node values"
     if layout.m == 0:
@@ -63,8 +66,79 @@ def stagewise_for(layout):
 
         backend = layout.backend
         sweep = getattr(backend, "module", None) or load_sweep(layout.model)[0]
-        kernels = layout._stagewise = Stagewise(layout.model, sweep)
+        kernels = layout._stagewise = Stagewise(layout.model, sweep,
+                                                durations=bool(layout.free))
     return kernels
+
+
+class _Durations:
+    """The optimised durations' part of the step: z → T, its Jacobian, the penalty."""
+
+    def __init__(self, layout, bounds) -> None:
+        self.layout = layout
+        self.nz = len(layout.free)
+        nc = layout.n_controls
+        self.lo = np.full(self.nz, -np.inf) if bounds is None else np.asarray(bounds[0])[nc:]
+        self.hi = np.full(self.nz, np.inf) if bounds is None else np.asarray(bounds[1])[nc:]
+        self._w = np.zeros(layout.size)
+
+    def _full(self, z):
+        self._w[self.layout.n_controls:] = z
+        return self._w
+
+    def T(self, z) -> np.ndarray:
+        """All P durations for duration variables z, seconds."""
+        return np.ascontiguousarray(self.layout._durations(self._full(z)), float)
+
+    def penalty(self, z) -> tuple[float, np.ndarray]:
+        """The consistency term (0 without a horizon) and its gradient in z."""
+        pen, g = self.layout._consistency(self._full(z))
+        return pen, np.asarray(g[self.layout.n_controls:], float)
+
+    def jacobian(self, z) -> np.ndarray:
+        """dT/dz, shape (P, nz): a selection, or the projection's (locally constant)."""
+        lay = self.layout
+        J = np.zeros((len(lay.steps), self.nz))
+        Jz = np.eye(self.nz)
+        if lay.horizon is not None:
+            _, free = project_durations(z, *lay._share)
+            Jz = np.zeros((self.nz, self.nz))
+            idx = np.flatnonzero(free)
+            if idx.size:
+                Jz[np.ix_(idx, idx)] = np.eye(idx.size) - 1.0 / idx.size
+        J[lay.free, :] = Jz
+        return J
+
+    def penalty_hessian(self, z) -> np.ndarray:
+        """The consistency term's Gauss-Newton Hessian μ(I − J_P)ᵀ(I − J_P)."""
+        lay = self.layout
+        if lay.horizon is None:
+            return np.zeros((self.nz, self.nz))
+        _, free = project_durations(z, *lay._share)
+        cols = [lay._off_manifold(lay._off_manifold(e, free), free) for e in np.eye(self.nz)]
+        return lay.CONSISTENCY * np.array(cols).T
+
+    def step(self, kern, z, gpen, n):
+        """Newton step δz from the recursion's start value; None if not convex.
+
+        Returns
+        -------
+        (dz, r·dz, ½ dzᵀ M dz) or None
+        """
+        J = self.jacobian(z)
+        M = J.T @ kern.S0[n:, n:] @ J + self.penalty_hessian(z)
+        r = J.T @ (kern.s0[n:] + kern.time_weight) + gpen
+        held = ((z <= self.lo) & (r > 0)) | ((z >= self.hi) & (r < 0))
+        dz = np.zeros(self.nz)
+        fr = ~held
+        if fr.any():
+            Mf = 0.5 * (M[np.ix_(fr, fr)] + M[np.ix_(fr, fr)].T)
+            try:
+                L = np.linalg.cholesky(Mf)
+            except np.linalg.LinAlgError:
+                return None
+            dz[fr] = -np.linalg.solve(L.T, np.linalg.solve(L, r[fr]))
+        return dz, float(r @ dz), 0.5 * float(dz @ M @ dz)
 
 
 def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
@@ -99,29 +173,31 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
     c1 = float(opts.get("c1", 1e-4))
     roundoff = float(opts.get("roundoff", 1e-14))
     kern = stagewise_for(layout)
-    m, K = layout.m, int(kern.offs[-1])
+    m, K, n, nc = layout.m, int(kern.offs[-1]), layout.model.n, layout.n_controls
     box = Box(layout.size, bounds)
     lo = np.full(m, -np.inf) if bounds is None else np.asarray(bounds[0], float)[:m].copy()
     hi = np.full(m, np.inf) if bounds is None else np.asarray(bounds[1], float)[:m].copy()
-    T = np.ascontiguousarray(layout.durations0, float)
+    dur = _Durations(layout, bounds)
     p = np.ascontiguousarray(layout.p, float)
-    U = np.ascontiguousarray(box.project(np.asarray(w0, float)).reshape(K, m))
-    X = np.zeros((kern.nodes, layout.model.n))
+    w = box.project(np.asarray(w0, float).reshape(-1).copy())
+    U = np.ascontiguousarray(w[:nc].reshape(K, m))
+    z = w[nc:].copy()
+    T = dur.T(z)
+    X = np.zeros((kern.nodes, n))
     U_try, X_try = np.empty_like(U), np.empty_like(X)
     kern.kff[:] = 0.0
     kern.Kfb[:] = 0.0
     with np.errstate(all="ignore"):
-        f = kern.rollout(U.copy(), X, 0.0, T, p, lo, hi, U, X)
+        f = kern.rollout(U.copy(), X, 0.0, T, p, lo, hi, U, X) + dur.penalty(z)[0]
     st = {"nit": 0, "f": f, "g": None, "pg": None, "nhev": 0}
     costs, steps = [f], []
 
     def finish(key, **values):
         status, success, message = outcome(key, **values)
-        g = st["g"]
-        pg = st["pg"]
+        g, pg = st["g"], st["pg"]
         return OptimizeResult(
-            x=U.reshape(-1).copy(), fun=float(st["f"]),
-            jac=None if g is None else g.reshape(-1).copy(), nit=st["nit"],
+            x=np.concatenate([U.reshape(-1), z]), fun=float(st["f"]),
+            jac=None if g is None else g.copy(), nit=st["nit"],
             nfev=layout.nfev, njev=st["nhev"], nhev=st["nhev"], status=status,
             success=success, message=message, cost_history=costs, step_history=steps,
             gradient_norm=float(np.max(np.abs(pg))) if pg is not None and pg.size else np.nan,
@@ -134,11 +210,15 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
     try:
         while True:
             with np.errstate(all="ignore"):
-                g = kern.data(U, X, T, p).copy()
+                gu = kern.data(U, X, T, p)
             st["nhev"] += 1
             layout.nfev += 1
-            w = U.reshape(-1)
-            pg = box.projected_gradient(w, g.reshape(-1))
+            pen, gpen = dur.penalty(z)
+            gz = (dur.jacobian(z).T @ (kern.gx[:, n:].sum(axis=0) + kern.time_weight) + gpen
+                  if dur.nz else gpen)
+            g = np.concatenate([gu.reshape(-1), gz])
+            w = np.concatenate([U.reshape(-1), z])
+            pg = box.projected_gradient(w, g)
             st.update(g=g, pg=pg)
             gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
             if not np.isfinite(gnorm):
@@ -146,9 +226,8 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                               gnorm=gnorm)
             if st["nit"] and callback is not None:
                 try:
-                    callback(OptimizeResult(x=w.copy(), fun=f, jac=g.reshape(-1).copy(),
-                                            nit=st["nit"], step=steps[-1],
-                                            gradient_norm=gnorm))
+                    callback(OptimizeResult(x=w, fun=f, jac=g.copy(), nit=st["nit"],
+                                            step=steps[-1], gradient_norm=gnorm))
                 except StopIteration:
                     return finish("callback")
             if gnorm < gtol or gnorm == 0:
@@ -161,25 +240,33 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                 return finish("max_iter", max_iter=max_iter)
             # Inertia correction as Ipopt's (Wächter & Biegler 2006, §3.1):
             # δ = 0 first; else from δ_last / 3 (or DELTA_0), ×100 the first
-            # time and ×8 after, until every Q_uu is positive definite.  A
-            # rollout that finds no decrease raises δ too (shorter, more
-            # gradient-like steps).
+            # time and ×8 after, until every Q_uu (and the durations' block)
+            # is positive definite.  A rollout that finds no decrease raises δ
+            # too (shorter, more gradient-like steps).
             delta = 0.0
             accepted = False
             while not accepted:
                 ok, d1, d2 = kern.riccati(U, delta, lo, hi)
+                zstep = dur.step(kern, z, gpen, n) if ok and dur.nz else (None, 0.0, 0.0)
+                if zstep is None:
+                    ok = False
                 if ok:
+                    dz, e1, e2 = zstep
                     for alpha in ALPHAS:
+                        z_new = z if dz is None else np.clip(z + alpha * dz, dur.lo, dur.hi)
+                        T_new = T if dz is None else dur.T(z_new)
                         with np.errstate(all="ignore"):
-                            f_new = kern.rollout(U, X, alpha, T, p, lo, hi, U_try, X_try)
+                            f_new = kern.rollout(U, X, alpha, T_new, p, lo, hi, U_try, X_try,
+                                                 T_new - T) + (dur.penalty(z_new)[0]
+                                                               if dur.nz else 0.0)
                         layout.nfev += 1
-                        predicted = -(alpha * d1 + alpha * alpha * d2)
+                        predicted = -(alpha * (d1 + e1) + alpha * alpha * (d2 + e2))
                         if np.isfinite(f_new) and f_new < f and f - f_new >= c1 * predicted:
                             accepted = True
                             break
                     if accepted:
                         break
-                    if -(d1 + d2) <= roundoff * max(abs(f), 1e-300):
+                    if -(d1 + e1 + d2 + e2) <= roundoff * max(abs(f), 1e-300):
                         return finish("roundoff")
                 if delta == 0.0:
                     delta = DELTA_0 if delta_last == 0.0 else max(DELTA_MIN, delta_last / 3.0)
@@ -193,6 +280,7 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                 delta_last = delta
             U, U_try = U_try, U
             X, X_try = X_try, X
+            z, T = z_new, T_new
             f = float(f_new)
             st.update(nit=st["nit"] + 1, f=f)
             costs.append(f)

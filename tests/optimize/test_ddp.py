@@ -23,6 +23,9 @@ CASES = [
     dict(phases=3),
     dict(phases=2, descriptor=True, point_uses_u=False),
     dict(phases=3, descriptor=True, smoothing=True),
+    dict(phases=2, smoothing=True, optimize_duration=True),
+    # durations projected onto a fixed horizon, the first one at its bound
+    dict(phases=3, descriptor=True, optimize_duration=True, horizon=True),
 ]
 
 
@@ -30,59 +33,88 @@ def _id(case):
     return "-".join(f"{k}={v}" for k, v in case.items())
 
 
+def _prepared(case):
+    case = dict(case)
+    horizon = case.pop("horizon", False)
+    data = problem_dict(**case)
+    if horizon:
+        data["horizon"] = sum(p["duration"] for p in data["phases"])
+        data["phases"][0]["duration_bounds"] = [0.1, 0.75]
+    return prepared(data)
+
+
 def _nominal(prep, w):
-    """Run the kernels' rollout at w (zero gains): the nominal (U, X, J)."""
+    """The kernels' rollout at w (zero gains), and their gradient of what the
+    optimiser sees (J plus, under a horizon, the consistency term)."""
     lay = prep.layout
     kern = ddp.stagewise_for(lay)
-    U = np.ascontiguousarray(w.reshape(-1, lay.m))
-    X = np.zeros((kern.nodes, lay.model.n))
+    dur = ddp._Durations(lay, None)
+    nc, n = lay.n_controls, lay.model.n
+    U = np.ascontiguousarray(w[:nc].reshape(-1, lay.m))
+    z = w[nc:].copy()
+    T = dur.T(z)
+    X = np.zeros((kern.nodes, n))
     kern.kff[:] = 0.0
     kern.Kfb[:] = 0.0
     inf = np.full(lay.m, np.inf)
-    J = kern.rollout(U.copy(), X, 0.0, lay.durations0, lay.p, -inf, inf, U, X)
-    return kern, U, X, J
+    J = kern.rollout(U.copy(), X, 0.0, T, lay.p, -inf, inf, U, X) + dur.penalty(z)[0]
+    gu = kern.data(U, X, T, lay.p)
+    gz = dur.penalty(z)[1]
+    if dur.nz:
+        gz = gz + dur.jacobian(z).T @ (kern.gx[:, n:].sum(axis=0) + kern.time_weight)
+    return kern, dur, U, X, z, J, np.concatenate([gu.reshape(-1), gz])
 
 
 @pytest.mark.parametrize("case", CASES, ids=_id)
 def test_stage_data_gradient_is_the_adjoint_gradient(case):
-    prep = prepared(problem_dict(**case))
+    prep = _prepared(case)
     w = random_w(prep, seed=3)
-    kern, U, X, J = _nominal(prep, w)
-    g = kern.data(U, X, prep.layout.durations0, prep.layout.p).reshape(-1)
-    ref = complex_step_gradient(prep, w)
+    kern, dur, U, X, z, J, g = _nominal(prep, w)
     # The rollout integrates with the sweep's arithmetic: the same J.
     assert J == pytest.approx(prep.layout.cost(w), rel=1e-14)
-    # Complex step vs. complex-step adjoint: both exact to round-off.
+    # Against the adjoint sweep's gradient of the same cost (itself held to
+    # the complex step of J in tests/backends), and the complex step of J
+    # on the controls and durations.
+    _, ref = prep.layout.fun(w)
     assert np.max(np.abs(g - ref)) <= 1e-10 * np.max(np.abs(ref))
+    if prep.layout.horizon is None:
+        cs = complex_step_gradient(prep, w)
+        assert np.max(np.abs(g - cs)) <= 1e-10 * np.max(np.abs(cs))
 
 
 @pytest.mark.parametrize("case", CASES, ids=_id)
 def test_riccati_step_is_the_newton_step(case):
-    """δu of the recursion, rolled through the linearised dynamics, is -H⁻¹g.
+    """δu (and δz) of the recursion, rolled through the linearised dynamics, is -H⁻¹g.
 
     Taken near the optimum (where H is positive definite, so δ = 0): the
     linear solve of a well-conditioned dense system agrees to ~1e-12; 1e-7
-    relative allows for H's condition number (~1e4 here).
+    relative allows for H's condition number (~1e4 here).  H is assembled
+    from the numpy backend's complex-step H·p (with the consistency term's
+    Gauss-Newton Hessian under a horizon, as the method uses).
     """
-    prep = prepared(problem_dict(**case))
+    prep = _prepared(case)
     lay = prep.layout
     opt = solve(prep, method="lbfgs", continuation=[])
-    w = opt.w + 0.05 * np.random.default_rng(1).standard_normal(lay.size)
-    kern, U, X, _ = _nominal(prep, w)
-    g = kern.data(U, X, lay.durations0, lay.p).reshape(-1)
+    w = opt.w + 0.02 * np.random.default_rng(1).standard_normal(lay.size)
+    kern, dur, U, X, z, _, g = _nominal(prep, w)
     inf = np.full(lay.m, np.inf)
     ok, d1, d2 = kern.riccati(U, 0.0, -inf, inf)
     assert ok
-    dx = np.zeros(lay.model.n)
+    n = lay.model.n
+    dz, e1, e2 = dur.step(kern, z, dur.penalty(z)[1], n) if dur.nz else (np.zeros(0), 0, 0)
+    xi = np.zeros(kern.A.shape[1])
+    if dur.nz:
+        xi[n:] = dur.jacobian(z) @ dz
     du = np.zeros_like(U)
     for k in range(len(U)):
-        du[k] = kern.kff[k] + kern.Kfb[k] @ dx
-        dx = kern.A[k] @ dx + kern.B[k] @ du[k]
+        du[k] = kern.kff[k] + kern.Kfb[k] @ xi
+        xi = kern.A[k] @ xi + kern.B[k] @ du[k]
     H = np.array([lay.hessp(w, e) for e in np.eye(lay.size)])
     newton = -np.linalg.solve(0.5 * (H + H.T), g)
-    assert np.max(np.abs(du.reshape(-1) - newton)) <= 1e-7 * np.max(np.abs(newton))
+    step = np.concatenate([du.reshape(-1), dz])
+    assert np.max(np.abs(step - newton)) <= 1e-7 * np.max(np.abs(newton))
     # The model's predicted change at α = 1 is its minimum, -½ gᵀH⁻¹g.
-    assert d1 + d2 == pytest.approx(0.5 * g @ newton, rel=1e-7)
+    assert d1 + d2 + e1 + e2 == pytest.approx(0.5 * g @ newton, rel=1e-7)
 
 
 def test_linear_quadratic_problem_in_one_newton_step():
@@ -121,7 +153,6 @@ def test_bounded_optimum_matches_lbfgs(descriptor):
 
 
 @pytest.mark.parametrize("case,why", [
-    (dict(phases=2, optimize_duration=True), "durations"),
     (dict(phases=2, smoothing=True, bounded=True), "node values"),
 ])
 def test_refuses_what_it_does_not_cover(case, why):
