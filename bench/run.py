@@ -243,9 +243,11 @@ def main() -> None:
     emit("1. Time to solution: mpdopt (sd, cg, lbfgs, ddp) and CasADi + Ipopt", text + (
         f"\n\nmpdopt: `solve_s` (the optimisation loop, compile excluded), numba backend, "
         f"the file's line search; sd and cg capped at {cap} iterations, lbfgs and ddp at "
-        "the file's `max_iter` (lbfgs with its `memory`); ddp (the default, `auto`, "
-        "where durations are fixed) with its own rollout search. CasADi: the `nlpsol` call only (the NLP built "
-        "beforehand), multiple shooting on the same RK4 grid, exact Hessian, `tol` 1e-10. "
+        "the file's `max_iter` (lbfgs with its `memory`); ddp (what `auto`, the "
+        "default, picks unless smoothed controls are bounded) with its own rollout "
+        "search. The file's method is in summary.json; switched-linear-switchtime sets "
+        "lbfgs (ddp ends in another local minimum there). CasADi: the `nlpsol` call "
+        "only (the NLP built beforehand), multiple shooting on the same RK4 grid, exact Hessian, `tol` 1e-10. "
         "Times are medians of up to 5 solves when a solve is short."))
     emit("2. One sweep per problem (numba backend, at the L-BFGS solution)",
          section_sweeps(solved) + "\n\nMedian of 5 timeit runs of `layout.cost(w)` "

@@ -166,7 +166,7 @@ class Solver(_Table):
     """The optimiser and its stopping tests."""
 
     method: Literal["auto", "ddp", "lbfgs", "cg", "sd", "newton-cg"] = Field("auto", description=(
-        'Method: "ddp" (stagewise Newton with feedback rollouts; fixed durations), '
+        'Method: "ddp" (stagewise Newton with feedback rollouts), '
         '"lbfgs" (limited-memory BFGS), "cg" (conjugate gradient), "sd" (steepest '
         'descent), "newton-cg" (truncated Newton), or "auto": "ddp" where it applies, '
         'else "lbfgs".'))
