@@ -55,7 +55,10 @@ class Prepared:
         self.layout = Layout(self.backend, node_controls=sym.smoothing and bounded)
         #: Seconds of that spent on the ddp method's kernels (0 when not used).
         self.kernels_s = 0.0
-        if self.method == "ddp":  # its kernels too, so compile time is counted here
+        # With the compiled backend, the ddp kernels are compiled here too, so
+        # compile time is counted (and shown) where it happens; with the numpy
+        # reference they are compiled by the first ddp solve (see `solve`).
+        if self.method == "ddp" and self.backend.name == "numba":
             t = time.perf_counter()
             ddp.stagewise_for(self.layout)
             self.kernels_s = time.perf_counter() - t
@@ -132,6 +135,11 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
     if bounds is not None:
         w0 = np.clip(w0, *bounds)
 
+    if method == "ddp" and ddp.applicable(layout) is None and \
+            getattr(layout, "_stagewise", None) is None:
+        start = time.perf_counter()
+        ddp.stagewise_for(layout)
+        compile_s += time.perf_counter() - start
     solve_start = time.perf_counter()
     f0 = layout.cost(w0)
     if not np.isfinite(f0):
