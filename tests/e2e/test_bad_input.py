@@ -72,7 +72,8 @@ def test_bad_input_exits_2_with_one_message(tmp_path, old, new, message, path):
 def test_good_file_solves(tmp_path):
     problem = tmp_path / "good.toml"
     problem.write_text(GOOD)
-    run_mpdopt("solve", problem, "--out", tmp_path / "res", "--quiet", cwd=tmp_path)
+    run_mpdopt("solve", problem, "--out", tmp_path / "res", "--quiet", "--method", "lbfgs",
+               cwd=tmp_path)
     assert (tmp_path / "res" / "summary.json").exists()
 
 
@@ -117,7 +118,10 @@ def test_blow_up_is_a_solver_failure_with_partial_results(tmp_path):
     """x' = x² from x(0.5) = e^-0.5 blows up at t = 0.5 + e^0.5 ≈ 2.149 s."""
     problem = tmp_path / "blow.toml"
     problem.write_text(BLOWS_UP)
-    proc = run_mpdopt("solve", problem, "--out", tmp_path / "res", cwd=tmp_path, check=False)
+    # lbfgs: the failure path is the same for every method, and this model
+    # is solved nowhere else (ddp would compile its kernels for it alone).
+    proc = run_mpdopt("solve", problem, "--out", tmp_path / "res", "--method", "lbfgs",
+                      cwd=tmp_path, check=False)
     assert proc.returncode == 1, proc.stderr
     summary = __import__("json").loads((tmp_path / "res" / "summary.json").read_text())
     assert summary["converged"] is False

@@ -26,8 +26,10 @@ def test_solve_json_prints_the_summary(tmp_path):
 def test_set_changes_the_result(tmp_path):
     base = json.loads(run_mpdopt("solve", LQ, "--out", tmp_path / "a", "--json", "-q",
                                  cwd=tmp_path).stdout)
+    # lbfgs for the changed model: an optimum either way (tests/optimize
+    # holds ddp to the LQ optimum), without compiling ddp's kernels twice.
     heavier = json.loads(run_mpdopt("solve", LQ, "--out", tmp_path / "b", "--json", "-q",
-                                    "--set", "phases[0].cost.Qu=1.0",
+                                    "--method", "lbfgs", "--set", "phases[0].cost.Qu=1.0",
                                     "--set", "phases[0].steps=50", cwd=tmp_path).stdout)
     assert heavier["phases"][0]["steps"] == 50
     assert heavier["cost"] > base["cost"]  # a costlier control can only raise the optimum

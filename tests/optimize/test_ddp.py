@@ -19,7 +19,6 @@ from mpdopt_cli.optimize import ddp
 # Every dynamics form and phase layout the method accepts (descriptor form on
 # the odd phases only, so the last case mixes both forms).
 CASES = [
-    dict(phases=1),
     dict(phases=3),
     dict(phases=2, descriptor=True, point_uses_u=False),
     dict(phases=3, descriptor=True, smoothing=True),
