@@ -66,8 +66,11 @@ class Prepared:
 
     @property
     def method(self) -> str:
-        """The file's method, "auto" resolved: "ddp" where it applies, else "lbfgs"."""
-        method = self.problem.solver.method
+        """The file's method, "auto" resolved (see :meth:`resolve`)."""
+        return self.resolve(self.problem.solver.method)
+
+    def resolve(self, method: str) -> str:
+        """``method``, or for "auto" "ddp" where it applies, else "lbfgs"."""
         if method == "auto":  # the measured winner wherever it applies (bench/results.md)
             return "ddp" if ddp.applicable(self.layout) is None else "lbfgs"
         return method
@@ -124,9 +127,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         compile_s = prep.compile_s
     spec = prep.problem
     opts = spec.solver
-    method = method or prep.method
-    if method == "auto":
-        method = "ddp" if ddp.applicable(prep.layout) is None else "lbfgs"
+    method = prep.resolve(method) if method else prep.method
     line_search = line_search or opts.line_search
     layout = prep.layout
     layout.nfev = 0

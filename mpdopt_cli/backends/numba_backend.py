@@ -146,6 +146,15 @@ def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, fx, fu, ft, Lx, Lu, kbar, Xb
     return hbar, sbar
 '''
 
+def residual_offsets(model) -> list[int]:
+    """Where each phase's point-constraint residual starts in the packed ``res``
+    buffer of the kernels (length P + 1, the last entry its size)."""
+    r = [0]
+    for ph in model.phases:
+        r.append(r[-1] + ph.n_residual)
+    return r
+
+
 def _sweep_source(model) -> str:
     """One compiled call for the whole horizon: every phase forward, the point
     costs, then (when asked) the adjoint back through every phase and dJ/dT.
@@ -154,9 +163,7 @@ def _sweep_source(model) -> str:
     inputs (``offs``), so ``--set phases[0].steps=...`` reuses the code.
     """
     P = len(model.phases)
-    r = [0]
-    for ph in model.phases:
-        r.append(r[-1] + ph.n_residual)
+    r = residual_offsets(model)
     lines = ["@njit(cache=True)",
              "def sweep(x0, U, p, T, offs, tw, grad, X, S, K, Ls, res, gU, out):",
              "    n = x0.shape[0]", "    m = U.shape[1]", "    dt = X.dtype",
@@ -255,7 +262,7 @@ class NumbaBackend(Backend):
         self._sweep = self.module.sweep
         steps = [ph.steps for ph in model.phases]
         self._offs = np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
-        self._res = np.concatenate([[0], np.cumsum([ph.n_residual for ph in model.phases])])
+        self._res = residual_offsets(model)
         self._buffers: dict[str, tuple] = {}
         self._x0 = model.x0.astype(float)
         self._p = np.ascontiguousarray(model.p, dtype=float)

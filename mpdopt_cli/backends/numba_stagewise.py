@@ -31,8 +31,11 @@ from __future__ import annotations
 import importlib.util
 import sys
 
+import numpy as np
+
 from ..cache import cache_dir, write_text
 from ..symbolic.codegen import source_hash
+from .numba_backend import residual_offsets
 from .riccati import riccati
 
 _PHASE = '''
@@ -147,9 +150,7 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
 def _horizon_source(model) -> str:
     """``stage_data`` and ``rollout`` over all phases (unrolled, like ``sweep``)."""
     P = len(model.phases)
-    r = [0]
-    for ph in model.phases:
-        r.append(r[-1] + ph.n_residual)
+    r = residual_offsets(model)
     data = ["@njit(cache=True)",
             "def stage_data(X, U, p, T, offs, nth, A, B, H, gu, gx):",
             "    lam = np.zeros(X.shape[1])"]
@@ -241,8 +242,6 @@ class Stagewise:
     """
 
     def __init__(self, model, sweep_module, durations: bool = False) -> None:
-        import numpy as np
-
         self.module = load_module(model, sweep_module)
         self.model = model
         steps = [ph.steps for ph in model.phases]
@@ -260,7 +259,7 @@ class Stagewise:
         self.Kfb = np.zeros((K, m, na))
         self.S0 = np.zeros((na, na))
         self.s0 = np.zeros(na)
-        self.res = np.zeros(sum(ph.n_residual for ph in model.phases))
+        self.res = np.zeros(residual_offsets(model)[-1])
         self.nodes = K + P
         self.x0 = np.ascontiguousarray(model.x0, dtype=float)
         self.time_weight = float(model.symbolic.time_weight)
@@ -268,8 +267,6 @@ class Stagewise:
 
     def _warm(self) -> None:
         """Compile (or load from numba's cache) every kernel now, at u = 0."""
-        import numpy as np
-
         model = self.model
         U = np.zeros((int(self.offs[-1]), model.m))
         X = np.zeros((self.nodes, model.n))
@@ -308,8 +305,6 @@ class Stagewise:
         ``T`` are the durations to integrate with; ``dT`` their change from the
         nominal, fed back through the gains' duration columns.
         """
-        import numpy as np
-
         dT = np.zeros(len(T)) if dT is None else np.ascontiguousarray(dT, float)
         return self.module.rollout(self.x0, U, X, self.kff, self.Kfb, float(alpha), p,
                                    np.ascontiguousarray(T, float), dT, self.offs, lo, hi,

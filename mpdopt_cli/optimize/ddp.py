@@ -118,14 +118,15 @@ class _Durations:
         cols = [lay._off_manifold(lay._off_manifold(e, free), free) for e in np.eye(self.nz)]
         return lay.CONSISTENCY * np.array(cols).T
 
-    def step(self, kern, z, gpen, n):
+    def step(self, kern, z, J, gpen, n):
         """Newton step δz from the recursion's start value; None if not convex.
+
+        ``J`` is :meth:`jacobian` at z, ``gpen`` the penalty's gradient there.
 
         Returns
         -------
         (dz, r·dz, ½ dzᵀ M dz) or None
         """
-        J = self.jacobian(z)
         M = J.T @ kern.S0[n:, n:] @ J + self.penalty_hessian(z)
         r = J.T @ (kern.s0[n:] + kern.time_weight) + gpen
         held = ((z <= self.lo) & (r > 0)) | ((z >= self.hi) & (r < 0))
@@ -213,8 +214,9 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                 gu = kern.data(U, X, T, p)
             st["nhev"] += 1
             layout.nfev += 1
-            pen, gpen = dur.penalty(z)
-            gz = (dur.jacobian(z).T @ (kern.gx[:, n:].sum(axis=0) + kern.time_weight) + gpen
+            gpen = dur.penalty(z)[1]
+            JT = dur.jacobian(z) if dur.nz else None
+            gz = (JT.T @ (kern.gx[:, n:].sum(axis=0) + kern.time_weight) + gpen
                   if dur.nz else gpen)
             g = np.concatenate([gu.reshape(-1), gz])
             w = np.concatenate([U.reshape(-1), z])
@@ -247,7 +249,7 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
             accepted = False
             while not accepted:
                 ok, d1, d2 = kern.riccati(U, delta, lo, hi)
-                zstep = dur.step(kern, z, gpen, n) if ok and dur.nz else (None, 0.0, 0.0)
+                zstep = dur.step(kern, z, JT, gpen, n) if ok and dur.nz else (None, 0.0, 0.0)
                 if zstep is None:
                     ok = False
                 if ok:

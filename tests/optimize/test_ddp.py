@@ -100,7 +100,8 @@ def test_riccati_step_is_the_newton_step(case):
     ok, d1, d2 = kern.riccati(U, 0.0, -inf, inf)
     assert ok
     n = lay.model.n
-    dz, e1, e2 = dur.step(kern, z, dur.penalty(z)[1], n) if dur.nz else (np.zeros(0), 0, 0)
+    dz, e1, e2 = (dur.step(kern, z, dur.jacobian(z), dur.penalty(z)[1], n) if dur.nz
+                  else (np.zeros(0), 0, 0))
     xi = np.zeros(kern.A.shape[1])
     if dur.nz:
         xi[n:] = dur.jacobian(z) @ dz
