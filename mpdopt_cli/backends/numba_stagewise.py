@@ -35,6 +35,7 @@ import numpy as np
 
 from ..cache import cache_dir, write_text
 from ..symbolic.codegen import source_hash
+from ..symbolic.compile import second_order_source
 from .numba_backend import residual_offsets
 from .riccati import riccati
 
@@ -143,8 +144,176 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
         for j in range(n):
             lam[j] = lam_new[j]
 '''
+_REAL = '''
+@njit(cache=True)
+def stage_real_{i}(X, U, p, T, lam, A, B, H, gu):
+    # stage_data_{i} without durations, in real arithmetic.  Per step: the
+    # RK4 stages forward with their Jacobians, carried as tangents
+    # D_s = d(z_s, u)/d(x, u) (z_s the stage's state argument); the step's
+    # adjoint back (backward_{i}'s arithmetic, on the stored Jacobians), which
+    # gives k̄_s and L̄_s, the adjoints of stage s's outputs; then the step
+    # Hamiltonian's Hessian as the sum over the nonlinear nodes,
+    # Σ_s D_sᵀ ∇²(k̄_sᵀf + L̄_s L)(z_s) D_s, plus D_Fᵀ ∇²Φ D_F at the phase's end.
+    N = U.shape[0]
+    n = X.shape[1]
+    m = U.shape[1]
+    nz = n + m
+    npar = p.shape[0]
+    t0 = 0.0
+    for j in range({i}):
+        t0 += T[j]
+    h = T[{i}] / N
+    te = t0 + T[{i}]
+    uc = np.empty((1, m))
+    Xs = np.empty((2, n))
+    S = np.empty((1, 4, n))
+    Kc = np.empty((1, 4, n))
+    Ls = np.empty((1, 4))
+    lamc = np.empty(n)
+    Phx = np.empty(n)
+    Phu = np.empty(m)
+    fx = np.empty((4, n, n))
+    fu = np.empty((4, n, m))
+    ft = np.empty(n)
+    Lx = np.empty((4, n))
+    Lu = np.empty((4, m))
+    kbar = np.empty((4, n))
+    Xb = np.empty(n)
+    gk = np.empty(m)
+    dK = np.empty((4, n, nz))
+    Ds = np.zeros((4, nz, nz))
+    for s in range(4):
+        for r in range(m):
+            Ds[s, n + r, n + r] = 1.0
+    DF = np.zeros((nz, nz))
+    for r in range(m):
+        DF[n + r, n + r] = 1.0
+    pw = np.empty(npar + n + 1)
+    for j in range(npar):
+        pw[j] = p[j]
+    Hs = np.empty((nz, nz))
+    HD = np.empty((nz, nz))
+    Hk = np.empty((nz, nz))
+    for k in range(N - 1, -1, -1):
+        for r in range(m):
+            uc[0, r] = U[k, r]
+        u = uc[0]
+        tk = t0 + k * h
+        forward_{i}(X[k], uc, p, tk, h, Xs, S, Kc, Ls)
+        for s in range(4):
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            D = Ds[s]
+            for j in range(n):  # dz_s = dx + c h dk_(s-1)
+                for b in range(nz):
+                    D[j, b] = 1.0 if b == j else 0.0
+                    if s > 0:
+                        D[j, b] += c * h * dK[s - 1, j, b]
+            jac_{i}(S[0, s], u, p, tk + c * h, fx[s], fu[s], ft, Lx[s], Lu[s])
+            for j in range(n):
+                for b in range(nz):
+                    acc = 0.0
+                    for r in range(n):
+                        acc += fx[s, j, r] * D[r, b]
+                    if b >= n:
+                        acc += fu[s, j, b - n]
+                    dK[s, j, b] = acc
+        # dF = [I 0] + h/6 Σ w_s dk_s: the step's A and B
+        for j in range(n):
+            for b in range(nz):
+                v = (1.0 if b == j else 0.0) + h / 6.0 * (
+                    dK[0, j, b] + 2.0 * dK[1, j, b] + 2.0 * dK[2, j, b] + dK[3, j, b])
+                DF[j, b] = v
+                if b < n:
+                    A[k, j, b] = v
+                else:
+                    B[k, j, b - n] = v
+        for j in range(n):
+            lamc[j] = lam[j]
+        for r in range(m):
+            gk[r] = 0.0
+        if k == N - 1:
+            point_grad_{i}(Xs[1], u, p, te, Phx, Phu)
+            for j in range(n):
+                lamc[j] += Phx[j]
+            for r in range(m):
+                gk[r] = Phu[r]
+        for s in range(4):
+            w = 1.0 if (s == 0 or s == 3) else 2.0
+            for j in range(n):
+                kbar[s, j] = w / 6.0 * h * lamc[j]
+        for j in range(n):
+            lam[j] = lamc[j]
+        for s in range(3, -1, -1):
+            w = 1.0 if (s == 0 or s == 3) else 2.0
+            lb = w / 6.0 * h
+            for j in range(n):
+                acc = Lx[s, j] * lb
+                for r in range(n):
+                    acc += fx[s, r, j] * kbar[s, r]
+                Xb[j] = acc
+            for c2 in range(m):
+                acc = Lu[s, c2] * lb
+                for r in range(n):
+                    acc += fu[s, r, c2] * kbar[s, r]
+                gk[c2] += acc
+            for j in range(n):
+                lam[j] += Xb[j]
+            if s > 0:
+                a = 1.0 if s == 3 else 0.5
+                for j in range(n):
+                    kbar[s - 1, j] += a * h * Xb[j]
+        for a in range(nz):
+            for b in range(nz):
+                Hk[a, b] = 0.0
+        for s in range(4):
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            w = 1.0 if (s == 0 or s == 3) else 2.0
+            for j in range(n):
+                pw[npar + j] = kbar[s, j]
+            pw[npar + n] = w / 6.0 * h
+            hess_{i}(S[0, s], u, pw, tk + c * h, Hs)
+            if s == 0:  # D_0 = I
+                for a in range(nz):
+                    for b in range(a, nz):
+                        Hk[a, b] += Hs[a, b]
+            else:
+                _congruence(Hs, Ds[s], n, HD, Hk)
+        if k == N - 1:
+            point_hess_{i}(Xs[1], u, p, te, Hs)
+            _congruence(Hs, DF, n, HD, Hk)
+        for a in range(nz):
+            for b in range(a, nz):
+                H[k, a, b] = Hk[a, b]
+                H[k, b, a] = Hk[a, b]
+        for r in range(m):
+            gu[k, r] = gk[r]
+'''
 
-
+_CONGRUENCE = '''
+@njit(cache=True)
+def _congruence(Hs, D, n, HD, out):
+    # The upper triangle of out += Dᵀ Hs D, for D = [Z; 0 I] (Z the first n
+    # rows, the last m rows the identity on u) and Hs symmetric, all (nz, nz);
+    # zero entries skipped (stage Hessians are sparse).  HD is work space.
+    nz = D.shape[0]
+    for a in range(nz):
+        for b in range(nz):
+            HD[a, b] = Hs[a, b] if b >= n else 0.0
+        for r in range(n):
+            hv = Hs[a, r]
+            if hv != 0.0:
+                for b in range(nz):
+                    HD[a, b] += hv * D[r, b]
+    for r in range(n):
+        for a in range(nz):
+            dv = D[r, a]
+            if dv != 0.0:
+                for b in range(a, nz):
+                    out[a, b] += dv * HD[r, b]
+    for a in range(n, nz):
+        for b in range(a, nz):
+            out[a, b] += HD[a, b]
+'''
 
 
 def _horizon_source(model) -> str:
@@ -158,6 +327,14 @@ def _horizon_source(model) -> str:
         data += [f"    a, b = offs[{i}], offs[{i + 1}]",
                  f"    stage_data_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, nth, lam, A[a:b], "
                  "B[a:b], H[a:b], gu[a:b], gx[a:b])"]
+    data.append("    return lam")
+    data += ["", "", "@njit(cache=True)",
+             "def stage_data_real(X, U, p, T, offs, A, B, H, gu):",
+             "    lam = np.zeros(X.shape[1])"]
+    for i in range(P - 1, -1, -1):
+        data += [f"    a, b = offs[{i}], offs[{i + 1}]",
+                 f"    stage_real_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, lam, A[a:b], "
+                 "B[a:b], H[a:b], gu[a:b])"]
     data.append("    return lam")
     roll = ["@njit(cache=True)",
             "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
@@ -196,12 +373,14 @@ def module_source(model, sweep_module: str) -> str:
     """The generated module; ``sweep_module`` is the name of the sweep's module."""
     P = len(model.phases)
     names = [f"{f}_{i}" for i in range(P)
-             for f in ("forward", "forward_nt", "backward_ws", "point", "point_grad")]
+             for f in ("forward", "forward_nt", "backward_ws", "jac", "point", "point_grad")]
     header = ('"""Generated by mpdopt from a compiled model; safe to delete."""\n'
-              "import math\nimport numpy as np\nfrom numba import njit\n"
+              "import math\nimport numpy\nimport numpy as np\nfrom numba import njit\n"
               f"from {sweep_module} import {', '.join(names)}\n")
-    phases = "".join(_PHASE.format(i=i) for i in range(P))
-    return header + phases + "\n\n" + _horizon_source(model)
+    second = second_order_source(model).replace("def ", "@njit(cache=True)\ndef ")
+    phases = "".join(_PHASE.format(i=i) + _REAL.format(i=i) for i in range(P))
+    return (header + "\n\n" + second + "\n" + _CONGRUENCE + phases + "\n\n"
+            + _horizon_source(model))
 
 
 def load_module(model, sweep_module):
@@ -286,8 +465,11 @@ class Stagewise:
         ndarray, shape (K, m)
             dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
-        self.module.stage_data(X, U, p, T, self.offs, self.nth, self.A, self.B, self.H,
-                               self.gu, self.gx)
+        if self.nth:
+            self.module.stage_data(X, U, p, T, self.offs, self.nth, self.A, self.B, self.H,
+                                   self.gu, self.gx)
+        else:
+            self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H, self.gu)
         return self.gu
 
     def riccati(self, U, delta, lo, hi):

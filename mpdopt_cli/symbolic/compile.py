@@ -191,3 +191,50 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
     return CompiledModel(symbolic=model, phases=phases, x0=model.x0.copy(),
                          p=model.p_values.copy(), sources=joined, key=key)
 
+
+
+def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
+                         ) -> tuple[dict[str, list[Output]], list[sp.Symbol]]:
+    """Second derivatives of one phase over z = (x, u), for the stagewise Newton step.
+
+    ``hess`` is ∇²_z (wᵀf + c L), the Hessian of one RK4 stage's
+    contribution to a step's Hamiltonian, with the stage's adjoint weights
+    w (n,) and c () as extra trailing parameters; ``point_hess`` is ∇²_z Φ.
+
+    Returns
+    -------
+    outputs : dict of str to list of Output
+    weights : list of sympy.Symbol
+        The n + 1 extra parameters (w, then c), appended to ``model.p``.
+    """
+    z = list(model.x) + list(model.u)
+    weights = [sp.Symbol(f"weight {j}", real=True) for j in range(model.n + 1)]
+    f = explicit_rhs(phase)
+    e = sum((weights[j] * f[j] for j in range(model.n)), sp.Integer(0))
+    e += weights[-1] * as_expr(phase.running)
+    return ({"hess": [Output("H", sp.hessian(e, z), matrix=True)],
+             "point_hess": [Output("H", sp.hessian(as_expr(phase.point), z), matrix=True)]},
+            weights)
+
+
+def second_order_source(compiled: CompiledModel) -> str:
+    """numba source of ``hess_{i}`` and ``point_hess_{i}`` for every phase.
+
+    Generated on first use per model (differentiating twice is the costly
+    part) and cached beside the model's own source, under the same key.
+    """
+    name = f"hess_{compiled.key}.json"
+    cached = read_json(name)
+    if cached and isinstance(cached.get("numba"), str):
+        return cached["numba"]
+    model = compiled.symbolic
+    parts = []
+    for i, ph in enumerate(model.phases):
+        outs, weights = second_order_outputs(model, ph)
+        parts.append(generate(f"hess_{i}", outs["hess"], model.x, model.u,
+                              list(model.p) + weights, model.t, "numba"))
+        parts.append(generate(f"point_hess_{i}", outs["point_hess"], model.x, model.u,
+                              list(model.p), model.t, "numba"))
+    source = "\n\n".join(parts)
+    write_json(name, {"numba": source})
+    return source
