@@ -146,18 +146,24 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
 '''
 _REAL = '''
 @njit(cache=True)
-def stage_real_{i}(X, U, p, T, lam, A, B, H, gu):
-    # stage_data_{i} without durations, in real arithmetic.  Per step: the
-    # RK4 stages forward with their Jacobians, carried as tangents
-    # D_s = d(z_s, u)/d(x, u) (z_s the stage's state argument); the step's
-    # adjoint back (backward_{i}'s arithmetic, on the stored Jacobians), which
-    # gives k̄_s and L̄_s, the adjoints of stage s's outputs; then the step
-    # Hamiltonian's Hessian as the sum over the nonlinear nodes,
-    # Σ_s D_sᵀ ∇²(k̄_sᵀf + L̄_s L)(z_s) D_s, plus D_Fᵀ ∇²Φ D_F at the phase's end.
+def stage_real_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
+    # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
+    # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
+    # Per step: the RK4 stages forward with their Jacobians, carried as
+    # tangents D_s = dq_s/dv; the step's adjoint back (backward_{i}'s
+    # arithmetic on the stored Jacobians), which gives k̄_s, L̄_s (adjoints of
+    # stage s's outputs) and z̄_s (of its input); then the Hessian of the step
+    # Hamiltonian as a sum over its nonlinear nodes:
+    # Σ_s D_sᵀ ∇²_q(k̄_sᵀf + L̄_s L) D_s + D_Fᵀ ∇²_q Φ D_F (at the phase's end),
+    # plus, with durations, the products with h = T_i/N (z_s = x + c h k,
+    # F = x + h/6 Σ w k, ℓ = h/6 Σ w L), each adding its adjoint-weighted
+    # tangent to the T_i row and column.
     N = U.shape[0]
     n = X.shape[1]
     m = U.shape[1]
-    nz = n + m
+    na = n + nth
+    nv = na + m
+    nq = n + m + 1
     npar = p.shape[0]
     t0 = 0.0
     for j in range({i}):
@@ -174,26 +180,30 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu):
     Phu = np.empty(m)
     fx = np.empty((4, n, n))
     fu = np.empty((4, n, m))
-    ft = np.empty(n)
+    ft = np.empty((4, n))
     Lx = np.empty((4, n))
     Lu = np.empty((4, m))
+    Lt = np.empty(4)
     kbar = np.empty((4, n))
-    Xb = np.empty(n)
+    Xb = np.empty((4, n))
     gk = np.empty(m)
-    dK = np.empty((4, n, nz))
-    Ds = np.zeros((4, nz, nz))
-    for s in range(4):
-        for r in range(m):
-            Ds[s, n + r, n + r] = 1.0
-    DF = np.zeros((nz, nz))
+    dK = np.empty((4, n, nv))
+    Ds = np.zeros((4, nq, nv))
+    DF = np.zeros((nq, nv))
     for r in range(m):
-        DF[n + r, n + r] = 1.0
+        DF[n + r, na + r] = 1.0
+        for s in range(4):
+            Ds[s, n + r, na + r] = 1.0
+    if nth > 0:  # the end time t0 + T_i
+        for j in range({i} + 1):
+            DF[n + m, n + j] = 1.0
+    tv = np.empty(nv)
     pw = np.empty(npar + n + 1)
     for j in range(npar):
         pw[j] = p[j]
-    Hs = np.empty((nz, nz))
-    HD = np.empty((nz, nz))
-    Hk = np.empty((nz, nz))
+    Hs = np.empty((nq, nq))
+    HD = np.empty((nq, nv))
+    Hk = np.empty((nv, nv))
     for k in range(N - 1, -1, -1):
         for r in range(m):
             uc[0, r] = U[k, r]
@@ -203,67 +213,99 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu):
         for s in range(4):
             c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
             D = Ds[s]
-            for j in range(n):  # dz_s = dx + c h dk_(s-1)
-                for b in range(nz):
+            for j in range(n):  # dz_s = dx + c (h dk_(s-1) + k_(s-1) dh)
+                for b in range(nv):
                     D[j, b] = 1.0 if b == j else 0.0
                     if s > 0:
                         D[j, b] += c * h * dK[s - 1, j, b]
-            jac_{i}(S[0, s], u, p, tk + c * h, fx[s], fu[s], ft, Lx[s], Lu[s])
+                if s > 0 and nth > 0:
+                    D[j, n + {i}] += c * Kc[0, s - 1, j] / N
+            if nth > 0:  # t_s = t0 + (k + c) h
+                for j in range({i}):
+                    D[n + m, n + j] = 1.0
+                D[n + m, n + {i}] = (k + c) / N
+            Lt[s] = jac_{i}(S[0, s], u, p, tk + c * h, fx[s], fu[s], ft[s], Lx[s], Lu[s])
             for j in range(n):
-                for b in range(nz):
-                    acc = 0.0
+                for b in range(nv):
+                    acc = ft[s, j] * D[n + m, b]
                     for r in range(n):
                         acc += fx[s, j, r] * D[r, b]
-                    if b >= n:
-                        acc += fu[s, j, b - n]
+                    if b >= na:
+                        acc += fu[s, j, b - na]
                     dK[s, j, b] = acc
-        # dF = [I 0] + h/6 Σ w_s dk_s: the step's A and B
+        # dF = [I 0 0] + h/6 Σ w_s dk_s + (1/6) Σ w_s k_s dh: the step's A and B
         for j in range(n):
-            for b in range(nz):
+            for b in range(nv):
                 v = (1.0 if b == j else 0.0) + h / 6.0 * (
                     dK[0, j, b] + 2.0 * dK[1, j, b] + 2.0 * dK[2, j, b] + dK[3, j, b])
+                if nth > 0 and b == n + {i}:
+                    v += (Kc[0, 0, j] + 2.0 * Kc[0, 1, j] + 2.0 * Kc[0, 2, j]
+                          + Kc[0, 3, j]) / (6.0 * N)
                 DF[j, b] = v
-                if b < n:
+                if b < na:
                     A[k, j, b] = v
                 else:
-                    B[k, j, b - n] = v
+                    B[k, j, b - na] = v
         for j in range(n):
             lamc[j] = lam[j]
         for r in range(m):
             gk[r] = 0.0
+        eb = 0.0
         if k == N - 1:
-            point_grad_{i}(Xs[1], u, p, te, Phx, Phu)
+            eb = point_grad_{i}(Xs[1], u, p, te, Phx, Phu)
             for j in range(n):
                 lamc[j] += Phx[j]
             for r in range(m):
                 gk[r] = Phu[r]
+        # the adjoint of the step (backward_{i}); lamc is λ' = ∂/∂F
+        hbar = 0.0
+        sbar = 0.0
         for s in range(4):
             w = 1.0 if (s == 0 or s == 3) else 2.0
+            acc = Ls[0, s]
             for j in range(n):
+                acc += Kc[0, s, j] * lamc[j]
                 kbar[s, j] = w / 6.0 * h * lamc[j]
+            hbar += w / 6.0 * acc
         for j in range(n):
             lam[j] = lamc[j]
         for s in range(3, -1, -1):
             w = 1.0 if (s == 0 or s == 3) else 2.0
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
             lb = w / 6.0 * h
+            tb = Lt[s] * lb
             for j in range(n):
+                tb += ft[s, j] * kbar[s, j]
                 acc = Lx[s, j] * lb
                 for r in range(n):
                     acc += fx[s, r, j] * kbar[s, r]
-                Xb[j] = acc
+                Xb[s, j] = acc
             for c2 in range(m):
                 acc = Lu[s, c2] * lb
                 for r in range(n):
                     acc += fu[s, r, c2] * kbar[s, r]
                 gk[c2] += acc
+            sbar += tb
+            hbar += c * tb
             for j in range(n):
-                lam[j] += Xb[j]
+                lam[j] += Xb[s, j]
             if s > 0:
                 a = 1.0 if s == 3 else 0.5
                 for j in range(n):
-                    kbar[s - 1, j] += a * h * Xb[j]
-        for a in range(nz):
-            for b in range(nz):
+                    kbar[s - 1, j] += a * h * Xb[s, j]
+                    hbar += a * Kc[0, s - 1, j] * Xb[s, j]
+        # ∂H_k/∂T_j through h (j = i), the step's start (j < i) and the end time
+        for j in range(nth):
+            g = 0.0
+            if j == {i}:
+                g += (hbar + k * sbar) / N
+            elif j < {i}:
+                g += sbar
+            if j <= {i}:
+                g += eb
+            gx[k, n + j] = g
+        for a in range(nv):
+            for b in range(nv):
                 Hk[a, b] = 0.0
         for s in range(4):
             c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
@@ -272,17 +314,34 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu):
                 pw[npar + j] = kbar[s, j]
             pw[npar + n] = w / 6.0 * h
             hess_{i}(S[0, s], u, pw, tk + c * h, Hs)
-            if s == 0:  # D_0 = I
-                for a in range(nz):
-                    for b in range(a, nz):
-                        Hk[a, b] += Hs[a, b]
-            else:
-                _congruence(Hs, Ds[s], n, HD, Hk)
+            _congruence(Hs, Ds[s], HD, Hk)
         if k == N - 1:
             point_hess_{i}(Xs[1], u, p, te, Hs)
-            _congruence(Hs, DF, n, HD, Hk)
-        for a in range(nz):
-            for b in range(a, nz):
+            _congruence(Hs, DF, HD, Hk)
+        if nth > 0:
+            # the products with h: tv = Σ_s>0 c_s z̄_sᵀdk_(s-1) + Σ_s w_s/6 (λ'ᵀdk_s + dL_s)
+            for b in range(nv):
+                acc = 0.0
+                for s in range(4):
+                    c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+                    w = 1.0 if (s == 0 or s == 3) else 2.0
+                    dl = Lt[s] * Ds[s, n + m, b]
+                    if b >= na:
+                        dl += Lu[s, b - na]
+                    for j in range(n):
+                        dl += Lx[s, j] * Ds[s, j, b] + lamc[j] * dK[s, j, b]
+                        if s > 0:
+                            acc += c * Xb[s, j] * dK[s - 1, j, b]
+                    acc += w / 6.0 * dl
+                tv[b] = acc / N
+            ci = n + {i}
+            for b in range(nv):
+                if b >= ci:
+                    Hk[ci, b] += tv[b]
+                if b <= ci:
+                    Hk[b, ci] += tv[b]
+        for a in range(nv):
+            for b in range(a, nv):
                 H[k, a, b] = Hk[a, b]
                 H[k, b, a] = Hk[a, b]
         for r in range(m):
@@ -291,28 +350,26 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu):
 
 _CONGRUENCE = '''
 @njit(cache=True)
-def _congruence(Hs, D, n, HD, out):
-    # The upper triangle of out += Dᵀ Hs D, for D = [Z; 0 I] (Z the first n
-    # rows, the last m rows the identity on u) and Hs symmetric, all (nz, nz);
-    # zero entries skipped (stage Hessians are sparse).  HD is work space.
-    nz = D.shape[0]
-    for a in range(nz):
-        for b in range(nz):
-            HD[a, b] = Hs[a, b] if b >= n else 0.0
-        for r in range(n):
+def _congruence(Hs, D, HD, out):
+    # The upper triangle of out (nv, nv) += Dᵀ Hs D, Hs (nq, nq) symmetric,
+    # D (nq, nv); zero entries skipped (stage Hessians and tangents are
+    # sparse).  HD (nq, nv) is work space.
+    nq = D.shape[0]
+    nv = D.shape[1]
+    for a in range(nq):
+        for b in range(nv):
+            HD[a, b] = 0.0
+        for r in range(nq):
             hv = Hs[a, r]
             if hv != 0.0:
-                for b in range(nz):
+                for b in range(nv):
                     HD[a, b] += hv * D[r, b]
-    for r in range(n):
-        for a in range(nz):
+    for r in range(nq):
+        for a in range(nv):
             dv = D[r, a]
             if dv != 0.0:
-                for b in range(a, nz):
+                for b in range(a, nv):
                     out[a, b] += dv * HD[r, b]
-    for a in range(n, nz):
-        for b in range(a, nz):
-            out[a, b] += HD[a, b]
 '''
 
 
@@ -329,12 +386,12 @@ def _horizon_source(model) -> str:
                  "B[a:b], H[a:b], gu[a:b], gx[a:b])"]
     data.append("    return lam")
     data += ["", "", "@njit(cache=True)",
-             "def stage_data_real(X, U, p, T, offs, A, B, H, gu):",
+             "def stage_data_real(X, U, p, T, offs, nth, A, B, H, gu, gx):",
              "    lam = np.zeros(X.shape[1])"]
     for i in range(P - 1, -1, -1):
         data += [f"    a, b = offs[{i}], offs[{i + 1}]",
-                 f"    stage_real_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, lam, A[a:b], "
-                 "B[a:b], H[a:b], gu[a:b])"]
+                 f"    stage_real_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, nth, lam, A[a:b], "
+                 "B[a:b], H[a:b], gu[a:b], gx[a:b])"]
     data.append("    return lam")
     roll = ["@njit(cache=True)",
             "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
@@ -465,11 +522,8 @@ class Stagewise:
         ndarray, shape (K, m)
             dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
-        if self.nth:
-            self.module.stage_data(X, U, p, T, self.offs, self.nth, self.A, self.B, self.H,
-                                   self.gu, self.gx)
-        else:
-            self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H, self.gu)
+        self.module.stage_data_real(X, U, p, T, self.offs, self.nth, self.A, self.B, self.H,
+                                    self.gu, self.gx)
         return self.gu
 
     def riccati(self, U, delta, lo, hi):

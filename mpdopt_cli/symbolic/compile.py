@@ -133,13 +133,15 @@ def model_key(model: SymbolicModel) -> str:
 
     Parameter values and x0 are run-time inputs, so a sweep over them reuses
     the generated code; the expressions, the symbol order, the mpdopt
-    version and the code generator's own source are in the key (so a change
-    of the generator never meets code it wrote before).
+    version and the sources of the code generator and of this module (which
+    forms the derivatives) are in the key, so a change of either never meets
+    code it wrote before.
     """
     from .. import __version__
     from . import codegen
-    parts = [__version__, Path(codegen.__file__).read_text(encoding="utf-8"), repr([s.name for s in model.x]), repr([s.name for s in model.u]),
-             repr([s.name for s in model.p])]
+    parts = [__version__, Path(codegen.__file__).read_text(encoding="utf-8"),
+             Path(__file__).read_text(encoding="utf-8"), repr([s.name for s in model.x]),
+             repr([s.name for s in model.u]), repr([s.name for s in model.p])]
     for ph in model.phases:
         parts += [sp.srepr(ph.rhs), sp.srepr(ph.mass), sp.srepr(ph.running),
                   sp.srepr(ph.point), sp.srepr(ph.residual)]
@@ -195,11 +197,12 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
 
 def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
                          ) -> tuple[dict[str, list[Output]], list[sp.Symbol]]:
-    """Second derivatives of one phase over z = (x, u), for the stagewise Newton step.
+    """Second derivatives of one phase over q = (x, u, t), for the stagewise Newton step.
 
-    ``hess`` is ∇²_z (wᵀf + c L), the Hessian of one RK4 stage's
+    ``hess`` is ∇²_q (wᵀf + c L), the Hessian of one RK4 stage's
     contribution to a step's Hamiltonian, with the stage's adjoint weights
-    w (n,) and c () as extra trailing parameters; ``point_hess`` is ∇²_z Φ.
+    w (n,) and c () as extra trailing parameters; ``point_hess`` is ∇²_q Φ.
+    Time is among the variables because optimised durations move it.
 
     Returns
     -------
@@ -207,13 +210,13 @@ def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
     weights : list of sympy.Symbol
         The n + 1 extra parameters (w, then c), appended to ``model.p``.
     """
-    z = list(model.x) + list(model.u)
+    q = list(model.x) + list(model.u) + [model.t]
     weights = [sp.Symbol(f"weight {j}", real=True) for j in range(model.n + 1)]
     f = explicit_rhs(phase)
     e = sum((weights[j] * f[j] for j in range(model.n)), sp.Integer(0))
     e += weights[-1] * as_expr(phase.running)
-    return ({"hess": [Output("H", sp.hessian(e, z), matrix=True)],
-             "point_hess": [Output("H", sp.hessian(as_expr(phase.point), z), matrix=True)]},
+    return ({"hess": [Output("H", sp.hessian(e, q), matrix=True)],
+             "point_hess": [Output("H", sp.hessian(as_expr(phase.point), q), matrix=True)]},
             weights)
 
 

@@ -117,25 +117,27 @@ def test_riccati_step_is_the_newton_step(case):
     assert d1 + d2 + e1 + e2 == pytest.approx(0.5 * g @ newton, rel=1e-7)
 
 
-@pytest.mark.parametrize("case", [c for c in CASES if not c.get("optimize_duration")],
-                         ids=_id)
+@pytest.mark.parametrize("case", CASES, ids=_id)
 def test_real_stage_kernel_is_the_complex_step_kernel(case):
-    """Without optimised durations the stage data come from symbolic second
-    derivatives in real arithmetic; the complex-step kernel (exact to
-    round-off, held to the adjoint above) is the reference.  Both are exact,
-    so they agree to round-off: 1e-12 relative (measured ~3e-16)."""
+    """The stage data come from symbolic second derivatives in real
+    arithmetic; the complex-step kernel (each column one complex step through
+    an RK4 step and its adjoint, held to the adjoint sweep above) is the
+    reference.  Both are exact, so they agree to round-off: 1e-12 relative
+    (measured ~3e-16)."""
     prep = _prepared(case)
     w = random_w(prep, seed=5)
     kern, dur, U, X, z, J, g = _nominal(prep, w)
-    T = dur.T(z)
-    real = [a.copy() for a in (kern.A, kern.B, kern.H, kern.gu)]
-    lam_real = kern.module.stage_data_real(X, U, prep.layout.p, T, kern.offs, *real)
+    T, p = dur.T(z), prep.layout.p
+    real = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.gx)]
     cplx = [np.zeros_like(a) for a in real]
-    lam_cplx = kern.module.stage_data(X, U, prep.layout.p, T, kern.offs, 0, *cplx,
-                                      np.zeros_like(kern.gx))
+    lam_real = kern.module.stage_data_real(X, U, p, T, kern.offs, kern.nth, *real)
+    lam_cplx = kern.module.stage_data(X, U, p, T, kern.offs, kern.nth, *cplx)
     for a, b in zip(real + [lam_real], cplx + [lam_cplx]):
-        assert np.max(np.abs(a - b)) <= 1e-12 * np.max(np.abs(b))
-    assert np.max(np.abs(kern.H[1])) > 0  # a Hessian, not zeros on both sides
+        assert np.max(np.abs(a - b)) <= 1e-12 * max(np.max(np.abs(b)), 1e-300)
+    # a Hessian, not zeros on both sides (and the duration rows where they are states)
+    assert np.max(np.abs(real[2][:, :kern.A.shape[1]])) > 0
+    if kern.nth:
+        assert np.max(np.abs(real[2][:, prep.layout.model.n:kern.A.shape[1]])) > 0
 
 
 def test_linear_quadratic_problem_in_one_newton_step():
