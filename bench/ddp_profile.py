@@ -1,7 +1,8 @@
 """Where one ddp iteration goes: ``python bench/ddp_profile.py PROBLEM_NAME``.
 
 Times, at the solution of ``problems/PROBLEM_NAME.toml``, the stagewise
-derivative kernel (A, B and ∇²H of every step), the Riccati recursion, one
+derivative kernel (A, B and ∇²H of every step; and the complex-step
+reference kernel it replaced, for scale), the Riccati recursion, one
 feedback rollout, and for scale one real and one complex forward + adjoint
 sweep (per call, microseconds).
 """
@@ -37,7 +38,11 @@ def main(name: str) -> None:
     hi = -lo
     kern.rollout(U.copy(), X, 0.0, T, p, lo, hi, Un, X)
     print(f"{name}: {len(U)} steps, n = {lay.model.n}, m = {lay.m}")
-    print(f"stage data (complex steps)  {per_call_us(lambda: kern.data(Un, X, T, p)):9.1f} us")
+    print(f"stage data                  {per_call_us(lambda: kern.data(Un, X, T, p)):9.1f} us")
+    args = (X, Un, p, T, kern.offs, kern.nth, kern.A.copy(), kern.B.copy(), kern.H.copy(),
+            kern.gu.copy(), kern.gx.copy())
+    cs = per_call_us(lambda: kern.module.stage_data(*args))
+    print(f"  (the complex-step reference  {cs:9.1f} us)")
     print(f"riccati                     {per_call_us(lambda: kern.riccati(Un, 0.0, lo, hi)):9.1f} us")
     roll = per_call_us(lambda: kern.rollout(Un, X, 1.0, T, p, lo, hi, U, Xn))
     print(f"rollout (one step length)   {roll:9.1f} us")

@@ -245,8 +245,7 @@ def main() -> None:
         f"the file's line search; sd and cg capped at {cap} iterations, lbfgs and ddp at "
         "the file's `max_iter` (lbfgs with its `memory`); ddp (what `auto`, the "
         "default, picks unless smoothed controls are bounded) with its own rollout "
-        "search. The file's method is in summary.json; switched-linear-switchtime sets "
-        "lbfgs (ddp ends in another local minimum there). CasADi: the `nlpsol` call "
+        "search. CasADi: the `nlpsol` call "
         "only (the NLP built beforehand), multiple shooting on the same RK4 grid, exact Hessian, `tol` 1e-10. "
         "Times are medians of up to 5 solves when a solve is short."))
     emit("2. One sweep per problem (numba backend, at the L-BFGS solution)",

@@ -183,7 +183,9 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
     if opt is not None:
         result.gradient_norm = gnorm
         result.projected_gradient_norm = gnorm
-    result.method, result.line_search = method, line_search
+    # ddp's step search is its own rollout, not the file's line search
+    result.method = method
+    result.line_search = "rollout" if method == "ddp" else line_search
     result.failure = failure
     result.timings = {"load_s": 0.0, **(timings or {}), "compile_s": compile_s,
                       "solve_s": solve_s}

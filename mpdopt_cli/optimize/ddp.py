@@ -3,8 +3,9 @@
 Single shooting with the structure of the problem kept: each iteration
 
 1. linearises every RK4 step and takes the exact Hessian of every step's
-   Hamiltonian along the current trajectory (complex steps through one RK4
-   step and its adjoint, :mod:`mpdopt_cli.backends.numba_stagewise`);
+   Hamiltonian along the current trajectory (one RK4 step, its adjoint and
+   the symbolic second derivatives of the phase functions,
+   :mod:`mpdopt_cli.backends.numba_stagewise`);
 2. runs the Riccati recursion of the stagewise Newton step (Dunn &
    Bertsekas 1989) on the controls not held at a bound, with every step's
    Hessian shifted by δI where the model is not convex (Ipopt's inertia
@@ -25,7 +26,11 @@ iterations where the same Newton direction along a straight line in U stalls.
 
 Optimised durations are states of the recursion: constant along the
 horizon, free at its start, so that the Newton step moves them together with
-the controls (dx_{k+1}/dT from the same complex steps); with a fixed horizon
+the controls (dx_{k+1}/dT from the same kernel).  Where the model is not
+convex in the durations alone (the reduced Hessian M of the value at the
+start, over z), M gets its own shift δ_T I on the same schedule, with its own
+memory: a shift of every step's Hessian would damp the controls' step as
+well (and by N δ on the durations).  With a fixed horizon
 the step is taken in the layout's duration variables z through the exact
 projection T = P(z) (locally affine) and the consistency term's Gauss-Newton
 Hessian.  The inputs must be the decision variables (the method does not
@@ -81,6 +86,8 @@ class _Durations:
         self.lo = np.full(self.nz, -np.inf) if bounds is None else np.asarray(bounds[0])[nc:]
         self.hi = np.full(self.nz, np.inf) if bounds is None else np.asarray(bounds[1])[nc:]
         self._w = np.zeros(layout.size)
+        #: The last shift of the durations' reduced Hessian (0: none yet).
+        self.delta_last = 0.0
 
     def _full(self, z):
         self._w[self.layout.n_controls:] = z
@@ -119,13 +126,18 @@ class _Durations:
         return lay.CONSISTENCY * np.array(cols).T
 
     def step(self, kern, z, J, gpen, n):
-        """Newton step δz from the recursion's start value; None if not convex.
+        """Newton step δz from the recursion's start value.
 
         ``J`` is :meth:`jacobian` at z, ``gpen`` the penalty's gradient there.
+        Where the reduced Hessian M is not positive definite it is shifted by
+        δ_T I, δ_T on the inertia-correction schedule of the controls' δ
+        (from δ_T,last / 3 or DELTA_0, ×100 the first time and ×8 after).
 
         Returns
         -------
         (dz, r·dz, ½ dzᵀ M dz) or None
+            With M the shifted matrix; None when no shift up to DELTA_MAX
+            makes it positive definite (M not finite).
         """
         M = J.T @ kern.S0[n:, n:] @ J + self.penalty_hessian(z)
         r = J.T @ (kern.s0[n:] + kern.time_weight) + gpen
@@ -133,13 +145,30 @@ class _Durations:
         dz = np.zeros(self.nz)
         fr = ~held
         if fr.any():
-            Mf = 0.5 * (M[np.ix_(fr, fr)] + M[np.ix_(fr, fr)].T)
-            try:
-                L = np.linalg.cholesky(Mf)
-            except np.linalg.LinAlgError:
-                return None
+            idx = np.ix_(fr, fr)
+            Mf = 0.5 * (M[idx] + M[idx].T)
+            L = _cholesky(Mf)
+            if L is None:
+                shift = (DELTA_0 if self.delta_last == 0.0
+                         else max(DELTA_MIN, self.delta_last / 3.0))
+                eye = np.eye(len(Mf))
+                while (L := _cholesky(Mf + shift * eye)) is None:
+                    shift *= 100.0 if self.delta_last == 0.0 else 8.0
+                    if shift > DELTA_MAX:
+                        return None
+                self.delta_last = shift
+                M = M.copy()
+                M[idx] = Mf + shift * eye
             dz[fr] = -np.linalg.solve(L.T, np.linalg.solve(L, r[fr]))
         return dz, float(r @ dz), 0.5 * float(dz @ M @ dz)
+
+
+def _cholesky(M):
+    """The Cholesky factor of M, or None when M is not positive definite."""
+    try:
+        return np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,

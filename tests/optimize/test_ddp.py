@@ -152,6 +152,8 @@ def test_linear_quadratic_problem_in_one_newton_step():
     assert res.success, res.message
     assert res.nit == 1
     assert np.max(np.abs(res.w - u_star)) <= 1e-8 * np.max(np.abs(u_star))
+    # its step search is the rollout, whatever the file's line search says
+    assert (res.method, res.line_search) == ("ddp", "rollout")
 
 
 @pytest.mark.parametrize("descriptor", [False, True])
