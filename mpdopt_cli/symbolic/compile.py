@@ -195,18 +195,27 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
 
 
 
+def _active_block(H: sp.Matrix) -> tuple[sp.Matrix, list[int]]:
+    """The rows and columns of a symmetric H that are not identically zero."""
+    active = [j for j in range(H.shape[0]) if any(e != 0 for e in H.row(j))]
+    return H.extract(active, active), active
+
+
 def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
-                         ) -> tuple[dict[str, list[Output]], list[sp.Symbol]]:
+                         ) -> tuple[dict[str, tuple[list[Output], list[int]]], list[sp.Symbol]]:
     """Second derivatives of one phase over q = (x, u, t), for the stagewise Newton step.
 
     ``hess`` is ∇²_q (wᵀf + c L), the Hessian of one RK4 stage's
     contribution to a step's Hamiltonian, with the stage's adjoint weights
     w (n,) and c () as extra trailing parameters; ``point_hess`` is ∇²_q Φ.
-    Time is among the variables because optimised durations move it.
+    Time is among the variables because optimised durations move it.  Each
+    is kept on its active block only: the entries of q it depends on
+    nonlinearly (the stage kernel's congruences then run over that block).
 
     Returns
     -------
-    outputs : dict of str to list of Output
+    outputs : dict of str to (list of Output, list of int)
+        The function's outputs and the indices into q of its block.
     weights : list of sympy.Symbol
         The n + 1 extra parameters (w, then c), appended to ``model.p``.
     """
@@ -215,29 +224,37 @@ def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
     f = explicit_rhs(phase)
     e = sum((weights[j] * f[j] for j in range(model.n)), sp.Integer(0))
     e += weights[-1] * as_expr(phase.running)
-    return ({"hess": [Output("H", sp.hessian(e, q), matrix=True)],
-             "point_hess": [Output("H", sp.hessian(as_expr(phase.point), q), matrix=True)]},
-            weights)
+    stage, s_act = _active_block(sp.hessian(e, q))
+    point, p_act = _active_block(sp.hessian(as_expr(phase.point), q))
+    return ({"hess": ([Output("H", stage, matrix=True)], s_act),
+             "point_hess": ([Output("H", point, matrix=True)], p_act)}, weights)
 
 
-def second_order_source(compiled: CompiledModel) -> str:
+def second_order_source(compiled: CompiledModel) -> tuple[str, dict[str, list[int]]]:
     """numba source of ``hess_{i}`` and ``point_hess_{i}`` for every phase.
 
     Generated on first use per model (differentiating twice is the costly
     part) and cached beside the model's own source, under the same key.
+
+    Returns
+    -------
+    source : str
+    active : dict of str to list of int
+        Per function name, the indices into q = (x, u, t) of its block.
     """
     name = f"hess_{compiled.key}.json"
     cached = read_json(name)
-    if cached and isinstance(cached.get("numba"), str):
-        return cached["numba"]
+    if cached and isinstance(cached.get("numba"), str) and isinstance(cached.get("active"), dict):
+        return cached["numba"], cached["active"]
     model = compiled.symbolic
-    parts = []
+    parts, active = [], {}
     for i, ph in enumerate(model.phases):
         outs, weights = second_order_outputs(model, ph)
-        parts.append(generate(f"hess_{i}", outs["hess"], model.x, model.u,
-                              list(model.p) + weights, model.t, "numba"))
-        parts.append(generate(f"point_hess_{i}", outs["point_hess"], model.x, model.u,
-                              list(model.p), model.t, "numba"))
+        for fname, params in (("hess", list(model.p) + weights), ("point_hess", list(model.p))):
+            olist, act = outs[fname]
+            parts.append(generate(f"{fname}_{i}", olist, model.x, model.u, params, model.t,
+                                  "numba"))
+            active[f"{fname}_{i}"] = act
     source = "\n\n".join(parts)
-    write_json(name, {"numba": source})
-    return source
+    write_json(name, {"numba": source, "active": active})
+    return source, active
