@@ -182,3 +182,55 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
         for b in range(n):
             S0[a, b] = S[a, b]
     return True, d1, d2
+
+
+@njit(cache=True)
+def shifted_newton_step(M, r, last, delta0, delta_min, delta_max, dz):
+    """dz = -(M + δI)⁻¹ r for symmetric M (a few rows), δ on the inertia schedule.
+
+    δ = 0 if M is positive definite; else from ``last`` / 3 (``delta0`` when
+    ``last`` is 0), ×100 when ``last`` is 0 and ×8 otherwise, until the
+    Cholesky factorisation of M + δI succeeds.
+
+    Returns
+    -------
+    float
+        The δ used, or -1 when none up to ``delta_max`` works (M not finite).
+    """
+    n = M.shape[0]
+    L = np.zeros((n, n))
+    delta = 0.0
+    while True:
+        ok = True
+        for j in range(n):
+            acc = M[j, j] + delta
+            for c in range(j):
+                acc -= L[j, c] * L[j, c]
+            if not acc > 0.0:  # also catches NaN
+                ok = False
+                break
+            L[j, j] = math.sqrt(acc)
+            for i in range(j + 1, n):
+                acc = M[i, j]
+                for c in range(j):
+                    acc -= L[i, c] * L[j, c]
+                L[i, j] = acc / L[j, j]
+        if ok:
+            break
+        if delta == 0.0:
+            delta = delta0 if last == 0.0 else max(delta_min, last / 3.0)
+        else:
+            delta *= 100.0 if last == 0.0 else 8.0
+        if delta > delta_max:
+            return -1.0
+    for i in range(n):  # L y = -r, then Lᵀ dz = y
+        acc = -r[i]
+        for c in range(i):
+            acc -= L[i, c] * dz[c]
+        dz[i] = acc / L[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = dz[i]
+        for c in range(i + 1, n):
+            acc -= L[c, i] * dz[c]
+        dz[i] = acc / L[i, i]
+    return delta

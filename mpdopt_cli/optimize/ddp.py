@@ -43,6 +43,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult
 
 from ..backends.layout import project_durations
+from ..backends.riccati import shifted_newton_step
 from ..errors import ProblemError
 from .base import outcome
 from .bounds import Box
@@ -143,32 +144,20 @@ class _Durations:
         r = J.T @ (kern.s0[n:] + kern.time_weight) + gpen
         held = ((z <= self.lo) & (r > 0)) | ((z >= self.hi) & (r < 0))
         dz = np.zeros(self.nz)
-        fr = ~held
-        if fr.any():
-            idx = np.ix_(fr, fr)
-            Mf = 0.5 * (M[idx] + M[idx].T)
-            L = _cholesky(Mf)
-            if L is None:
-                shift = (DELTA_0 if self.delta_last == 0.0
-                         else max(DELTA_MIN, self.delta_last / 3.0))
-                eye = np.eye(len(Mf))
-                while (L := _cholesky(Mf + shift * eye)) is None:
-                    shift *= 100.0 if self.delta_last == 0.0 else 8.0
-                    if shift > DELTA_MAX:
-                        return None
+        shift = 0.0
+        if not held.all():
+            fi = np.flatnonzero(~held)
+            Mf = M if fi.size == self.nz else M[np.ix_(fi, fi)]
+            Mf = np.ascontiguousarray(0.5 * (Mf + Mf.T))
+            dzf = np.empty(fi.size)
+            shift = shifted_newton_step(Mf, np.ascontiguousarray(r[fi]), self.delta_last,
+                                        DELTA_0, DELTA_MIN, DELTA_MAX, dzf)
+            if shift < 0.0:
+                return None
+            if shift > 0.0:
                 self.delta_last = shift
-                M = M.copy()
-                M[idx] = Mf + shift * eye
-            dz[fr] = -np.linalg.solve(L.T, np.linalg.solve(L, r[fr]))
-        return dz, float(r @ dz), 0.5 * float(dz @ M @ dz)
-
-
-def _cholesky(M):
-    """The Cholesky factor of M, or None when M is not positive definite."""
-    try:
-        return np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
-        return None
+            dz[fi] = dzf
+        return dz, float(r @ dz), 0.5 * float(dz @ M @ dz + shift * (dz @ dz))
 
 
 def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
