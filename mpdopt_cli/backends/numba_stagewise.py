@@ -26,8 +26,9 @@ with the very same arithmetic):
     The backward recursion of the stagewise Newton step (Dunn & Bertsekas,
     JOTA 1989): the quadratic model Σ_k g_kᵀδu_k + ½ [δx; δu]ᵀ∇²H_k[δx; δu]
     on the linearised dynamics δx_{k+1} = A_k δx_k + B_k δu_k, δx_0 = 0,
-    minimised by δu_k = k_k + K_k δx_k, with ∇²H_k + δI where the caller
-    asks for a shift, on the controls not held at a bound.
+    minimised by δu_k = k_k + K_k δx_k, with δ added to the controls'
+    diagonal of ∇²H_k where the caller asks for a shift (the Hessian of J(U)
+    + δI), on the controls not held at a bound.
 ``rollout``
     The nonlinear forward pass u_k = clip(ū_k + α k_k + K_k (x_k − x̄_k)),
     returning J of the new trajectory with the arithmetic of the sweep.
@@ -205,7 +206,7 @@ class Stagewise:
         return self.gu
 
     def riccati(self, U, delta, lo, hi):
-        """The gains k, K with every ∇²H_k shifted by δI; (ok, d1, d2), see ``riccati``.
+        """The gains k, K with J(U)'s Hessian shifted by δI; (ok, d1, d2), see ``riccati``.
 
         Also leaves the model's value at the start, ½ δξᵀ S0 δξ + s0ᵀ δξ over
         the augmented start state ξ = (x, T), in ``S0`` and ``s0``.

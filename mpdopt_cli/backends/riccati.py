@@ -1,9 +1,11 @@
 """The backward Riccati recursion of the stagewise Newton step (numba).
 
 The same code for every model (compiled once per machine, numba's cache):
-the quadratic model Σ_k g_kᵀδu_k + ½ [δx; δu]ᵀ(∇²H_k + δI)[δx; δu] on the
-linearised dynamics δx_{k+1} = A_k δx_k + B_k δu_k, δx_0 = 0, is minimised
-by δu_k = k_k + K_k δx_k (Dunn & Bertsekas, JOTA 63, 1989), on the controls
+the quadratic model Σ_k g_kᵀδu_k + ½ [δx; δu]ᵀ∇²H_k[δx; δu] + ½ δ|δu_k|² on
+the linearised dynamics δx_{k+1} = A_k δx_k + B_k δu_k, δx_0 = 0, is
+minimised by δu_k = k_k + K_k δx_k (Dunn & Bertsekas, JOTA 63, 1989): the
+Newton step of J(U) with its Hessian shifted by δI (the shift on the
+controls alone is exactly that, Levenberg-Marquardt's), on the controls
 not held at a bound.  Plain loops: the blocks are a few rows wide, where
 BLAS calls would cost more than the arithmetic.
 """
@@ -32,7 +34,8 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
         The stage's linear term on the state (0 on the model's states, whose
         gradient the costate carries; ∂H_k/∂T on duration states).
     delta : float
-        Shift δ added to every ∇²H_k's diagonal (0: the exact model).
+        Shift δ added to the controls' diagonal of every ∇²H_k, so to the
+        Hessian of J(U) (0: the exact model).
     U : ndarray, shape (K, m)
         The nominal inputs (a component at a bound of ``lo``/``hi`` that
         the model's gradient pushes against is held there).
@@ -89,7 +92,7 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
                 acc += A[k, c, a] * s[c]
             qx[a] = acc
             for b in range(a, n):
-                acc = 0.5 * (H[k, a, b] + H[k, b, a]) + (delta if a == b else 0.0)
+                acc = 0.5 * (H[k, a, b] + H[k, b, a])
                 for c in range(n):
                     acc += A[k, c, a] * SA[c, b]
                 Qxx[a, b] = acc

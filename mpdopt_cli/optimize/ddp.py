@@ -7,10 +7,11 @@ Single shooting with the structure of the problem kept: each iteration
    the symbolic second derivatives of the phase functions,
    :mod:`mpdopt_cli.backends.numba_stagewise`);
 2. runs the Riccati recursion of the stagewise Newton step (Dunn &
-   Bertsekas 1989) on the controls not held at a bound, with every step's
-   Hessian shifted by δI where the model is not convex (Ipopt's inertia
-   correction: the smallest δ of its schedule for which every Q_uu is
-   positive definite, i.e. the reduced Hessian is);
+   Bertsekas 1989) on the controls not held at a bound, with the Hessian of
+   J(U) shifted by δI where the model is not convex (δ on the controls'
+   block of every step's Hessian; Ipopt's inertia correction: the smallest
+   δ of its schedule for which every Q_uu is positive definite, i.e. the
+   reduced Hessian is);
 3. rolls the step out through the nonlinear dynamics with the recursion's
    feedback, u_k = clip(ū_k + α k_k + K_k (x_k − x̄_k)), trying α = 1, ½, ¼…
    until J falls by at least ``c1`` of the model's prediction (Jacobson &
