@@ -117,7 +117,12 @@ def test_riccati_step_is_the_newton_step(case):
     assert d1 + d2 + e1 + e2 == pytest.approx(0.5 * g @ newton, rel=1e-7)
 
 
-@pytest.mark.parametrize("case", CASES, ids=_id)
+# Both paths of the real kernel (without and with durations as states), each
+# on mixed dynamics forms; compiling the complex reference is the slow part.
+REFERENCE_CASES = [CASES[2], CASES[4]]
+
+
+@pytest.mark.parametrize("case", REFERENCE_CASES, ids=_id)
 def test_real_stage_kernel_is_the_complex_step_kernel(case):
     """The stage data come from symbolic second derivatives in real
     arithmetic; the complex-step kernel (each column one complex step through
