@@ -40,6 +40,8 @@ take the node values of bounded smoothed controls).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.optimize import OptimizeResult
 
@@ -161,6 +163,25 @@ class _Durations:
         return dz, float(r @ dz), 0.5 * float(dz @ M @ dz + shift * (dz @ dz))
 
 
+def _narrow(kern, U, lo, hi, failed, delta, model, bisections=3):
+    """The least positive definite δ in [failed, delta] to a factor (delta/failed)^(1/8).
+
+    Returns (True, d1, d2, δ) with the kernels' gains those of δ.
+    """
+    last = delta
+    for _ in range(bisections):
+        mid = math.sqrt(failed * delta)
+        ok, d1, d2 = kern.riccati(U, mid, lo, hi)
+        last = mid
+        if ok:
+            delta, model = mid, (d1, d2)
+        else:
+            failed = mid
+    if last != delta:  # the kernels hold the gains of the last δ tried
+        kern.riccati(U, delta, lo, hi)
+    return True, model[0], model[1], delta
+
+
 def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
              bounds=None, callback=None, options: dict | None = None,
              **_unused) -> OptimizeResult:
@@ -261,13 +282,22 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                 return finish("max_iter", max_iter=max_iter)
             # Inertia correction as Ipopt's (Wächter & Biegler 2006, §3.1):
             # δ = 0 first; else from δ_last / 3 (or DELTA_0), ×100 the first
-            # time and ×8 after, until every Q_uu (and the durations' block)
-            # is positive definite.  A rollout that finds no decrease raises δ
-            # too (shorter, more gradient-like steps).
+            # time (that bracket then narrowed, see _narrow) and ×8 after,
+            # until every Q_uu is positive definite (the durations' block has
+            # its own shift, see _Durations.step).  A rollout that finds no
+            # decrease raises δ too (shorter, more gradient-like steps).
             delta = 0.0
+            failed = 0.0  # the last δ whose model was not positive definite
             accepted = False
             while not accepted:
                 ok, d1, d2 = kern.riccati(U, delta, lo, hi)
+                if not ok:
+                    failed = delta
+                elif delta_last == 0.0 and failed > 0.0:
+                    # a first bracket [δ/100, δ]: narrowed to a factor ~1.8 by
+                    # bisection in log δ (a few Riccati passes, no rollout)
+                    ok, d1, d2, delta = _narrow(kern, U, lo, hi, failed, delta, (d1, d2))
+                    failed = 0.0
                 zstep = dur.step(kern, z, JT, gpen, n) if ok and dur.nz else (None, 0.0, 0.0)
                 if zstep is None:
                     ok = False
