@@ -207,3 +207,21 @@ def test_callback_sees_every_iteration_and_can_stop_it():
     assert [s[0] for s in seen] == [1, 2]
     assert res.status == 3 and res.nit == 2
     assert seen[-1][1] == pytest.approx(res.cost, rel=1e-12)
+
+
+def test_narrowed_bracket_leaves_the_gains_of_the_delta_it_returns():
+    """Three bisections in log δ of [1, 100] find the least positive definite
+    δ (here 3.7) to a factor 100^(1/8), and the kernels end on that δ's gains."""
+
+    class Kernels:
+        calls = []
+
+        def riccati(self, U, delta, lo, hi):
+            self.calls.append(delta)
+            return delta >= 3.7, -delta, delta / 2
+
+    kern = Kernels()
+    ok, d1, d2, delta = ddp._narrow(kern, None, None, None, 1.0, 100.0, (-100.0, 50.0))
+    assert ok and 3.7 <= delta <= 3.7 * 100 ** (1 / 8)
+    assert (d1, d2) == (-delta, delta / 2)
+    assert kern.calls[-1] == delta
