@@ -14,6 +14,7 @@ its docstring for the equations); tests hold the two to 1e-12.
 from __future__ import annotations
 
 import importlib.util
+import math
 import sys
 import time
 
@@ -301,11 +302,12 @@ class NumbaBackend(Backend):
         U = np.ascontiguousarray(U, dtype=float)
         T = np.ascontiguousarray(durations, dtype=float)
         X, S, K, Ls, res, gU, out = self._buffers_for(np.float64)
-        with np.errstate(all="ignore"):
-            J = self._sweep(self._x0, U, self._p if p is None else np.asarray(p, float), T,
-                            self._offs,
-                            self._time_weight, False, X, S, K, Ls, res, gU, out)
-        if not np.isfinite(J) or not np.isfinite(X).all():
+        # (compiled code sets no floating-point flags numpy would warn about)
+        J = self._sweep(self._x0, U, self._p if p is None else np.asarray(p, float), T,
+                        self._offs, self._time_weight, False, X, S, K, Ls, res, gU, out)
+        # The last node alone: x_{k+1} = x_k + h/6 (...) is never finite after
+        # a non-finite x_k, and each phase starts from the previous one's end.
+        if not (math.isfinite(J) and np.isfinite(X[-1]).all()):
             return np.inf
         return float(J)
 
