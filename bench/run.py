@@ -253,8 +253,10 @@ def main() -> None:
          "(forward) and `layout.fun(w)` (forward + adjoint).")
     preps = {s: _cartpole(s) for s in sizes}
     emit("3. Forward sweep against a hand-written numba RK4 (cart-pole)", section_hand(preps)
-         + "\n\nu = 5 sin(2πt/T) on every grid. The hand loop keeps only the node states; "
-         "mpdopt's forward also keeps the stage tape (S, K, L) for the adjoint.")
+         + "\n\nu = 5 sin(2πt/T) on every grid. Both keep only the node states (mpdopt's "
+         "cost-only sweep, no stage tape); mpdopt's also sums L at every stage (the hand "
+         "loop knows L = ½ Qu u² is constant on a step) and is one call through the "
+         "decision vector's layout.")
     emit("4. Cost of one iteration against the number of steps (cart-pole)",
          section_scaling(preps))
     two = [p for p in paths if p.stem in ("cartpole-swingup", "rover-upright")] or paths[:2]
