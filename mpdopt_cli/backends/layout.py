@@ -182,7 +182,10 @@ class Layout:
     def gradient_vector(self, ev: Evaluation, w: np.ndarray) -> np.ndarray:
         """∇J with respect to w, from the backend's dJ/dU and dJ/dT."""
         gv = np.concatenate([g.reshape(len(g), self.m) for g in ev.grad_u])
-        gT = ev.grad_T.copy()
+        return self._chain(gv, ev.grad_T.copy(), w)
+
+    def _chain(self, gv: np.ndarray, gT: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """∇J over w from dJ/dU (K, m) (all phases' steps) and dJ/dT (P,), owned."""
         if self.node_controls:
             U, T = self.split(w)
             h = self._steps_h(T)
@@ -205,12 +208,22 @@ class Layout:
 
     def fun(self, w: np.ndarray) -> tuple[float, np.ndarray]:
         """(J, ∇J) at w: what the optimisers call."""
-        ev = self.evaluate(w, gradient=True)
-        if not np.isfinite(ev.cost):
-            return np.inf, np.zeros_like(w)
-        g = self.gradient_vector(ev, w)
+        lean = getattr(self.backend, "cost_and_gradient", None)
+        if lean is not None and np.isrealobj(w):
+            # J and its gradient only: no states, residuals or per-phase copies
+            self.nfev += 1
+            U, T = self.split(w)
+            cost, gv, gT = lean(U, T, self.p)
+            if gv is None:
+                return np.inf, np.zeros_like(w)
+            g = self._chain(gv, gT, w)
+        else:
+            ev = self.evaluate(w, gradient=True)
+            if not np.isfinite(ev.cost):
+                return np.inf, np.zeros_like(w)
+            cost, g = ev.cost, self.gradient_vector(ev, w)
         pen, gpen = self._consistency(w)
-        return float(ev.cost) + pen, g + gpen
+        return float(cost) + pen, g + gpen
 
     def _consistency(self, w: np.ndarray) -> tuple[float, np.ndarray]:
         """½ μ |z - P(z)|² on the duration variables under a fixed horizon.

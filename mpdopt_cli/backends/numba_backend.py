@@ -311,6 +311,24 @@ class NumbaBackend(Backend):
             return np.inf
         return float(J)
 
+    def cost_and_gradient(self, controls, durations, p=None):
+        """J, dJ/dU (K, m) over all phases' steps and dJ/dT (P,), in float64.
+
+        What an optimiser needs and nothing else (no states or residuals
+        copied out); ``(inf, None, None)`` where the trajectory is not finite.
+        """
+        model = self.model
+        m, P = model.m, len(model.phases)
+        U = (np.concatenate(controls) if len(controls) > 1 else controls[0]).reshape(-1, m)
+        U = np.ascontiguousarray(U, dtype=float)
+        T = np.ascontiguousarray(durations, dtype=float)
+        X, S, K, Ls, res, gU, out = self._buffers_for(np.float64)
+        J = self._sweep(self._x0, U, self._p if p is None else np.asarray(p, float), T,
+                        self._offs, self._time_weight, True, X, S, K, Ls, res, gU, out)
+        if not (math.isfinite(J) and np.isfinite(X[-1]).all()):  # see `cost`
+            return np.inf, None, None
+        return float(J), gU.copy(), out[2 * P:].copy()
+
     def evaluate(self, controls, durations, p=None, *, gradient=True):
         model = self.model
         dtype = np.result_type(durations, *controls, float)

@@ -150,3 +150,16 @@ def test_cost_only_sweep_is_the_same_j(case):
     U, T = fast.layout.split(w)
     assert fast.backend.cost(U, T) == fast.backend.evaluate(U, T).cost
     assert fast.backend.cost(U, T) == pytest.approx(ref.backend.cost(U, T), rel=1e-13)
+
+
+def test_lean_gradient_is_the_evaluation_gradient():
+    """The compiled backend's (J, ∇J) without the states (what ``Layout.fun``
+    calls) is the full evaluation's, bit for bit (the same sweep), here with
+    node controls, a descriptor phase and optimised durations."""
+    prep = prepared(problem_dict(**CASES[14]), "numba")
+    lay = prep.layout
+    w = random_w(prep, seed=4)
+    J, g = lay.fun(w)
+    ev = lay.evaluate(w)
+    assert J == ev.cost + lay._consistency(w)[0]
+    assert np.array_equal(g, lay.gradient_vector(ev, w) + lay._consistency(w)[1])

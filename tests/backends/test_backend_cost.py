@@ -1,4 +1,5 @@
-"""J alone (``Backend.cost``): a trajectory that blows up is never a finite J."""
+"""J alone (``Backend.cost``), and J with its gradient: a trajectory that blows up
+is never a finite J."""
 
 import numpy as np
 import pytest
@@ -27,6 +28,9 @@ def test_cost_of_a_blow_up_is_infinite_and_of_a_calm_run_finite(backend):
     lay = prep.layout
     w = np.full(lay.size, 0.5)
     assert lay.cost(w) == np.inf
+    assert lay.fun(w)[0] == np.inf
+    if backend == "numba":
+        assert prep.backend.cost_and_gradient(*lay.split(w)) == (np.inf, None, None)
     calm = prepared({**BLOWS_UP, "initial": {"x": 0.1}}, backend)
     # x stays finite from 0.1 (blow-up at t = 10 s): J = ½ 0.5² · 2 s
     assert calm.layout.cost(w) == pytest.approx(0.25, rel=1e-12)
