@@ -294,22 +294,25 @@ class NumbaBackend(Backend):
                                   np.empty(3 * P, dtype))            # q, Φ, dJ/dT
         return self._buffers[key]
 
-    def cost(self, controls, durations, p=None) -> float:
-        """J alone: one forward sweep without tape, and no result arrays."""
-        model = self.model
-        m = model.m
+    def _float_sweep(self, controls, durations, p, gradient: bool):
+        """One float64 sweep; (J or inf, the buffers).  The last node alone is
+        checked: x_{k+1} = x_k + h/6 (...) is never finite after a non-finite
+        x_k, and each phase starts from the previous one's end."""
+        m = self.model.m
         U = (np.concatenate(controls) if len(controls) > 1 else controls[0]).reshape(-1, m)
         U = np.ascontiguousarray(U, dtype=float)
         T = np.ascontiguousarray(durations, dtype=float)
-        X, S, K, Ls, res, gU, out = self._buffers_for(np.float64)
+        buffers = self._buffers_for(np.float64)
         # (compiled code sets no floating-point flags numpy would warn about)
         J = self._sweep(self._x0, U, self._p if p is None else np.asarray(p, float), T,
-                        self._offs, self._time_weight, False, X, S, K, Ls, res, gU, out)
-        # The last node alone: x_{k+1} = x_k + h/6 (...) is never finite after
-        # a non-finite x_k, and each phase starts from the previous one's end.
-        if not (math.isfinite(J) and np.isfinite(X[-1]).all()):
-            return np.inf
-        return float(J)
+                        self._offs, self._time_weight, gradient, *buffers)
+        if not (math.isfinite(J) and np.isfinite(buffers[0][-1]).all()):
+            return np.inf, buffers
+        return float(J), buffers
+
+    def cost(self, controls, durations, p=None) -> float:
+        """J alone: one forward sweep without tape, and no result arrays."""
+        return self._float_sweep(controls, durations, p, False)[0]
 
     def cost_and_gradient(self, controls, durations, p=None):
         """J, dJ/dU (K, m) over all phases' steps and dJ/dT (P,), in float64.
@@ -317,17 +320,10 @@ class NumbaBackend(Backend):
         What an optimiser needs and nothing else (no states or residuals
         copied out); ``(inf, None, None)`` where the trajectory is not finite.
         """
-        model = self.model
-        m, P = model.m, len(model.phases)
-        U = (np.concatenate(controls) if len(controls) > 1 else controls[0]).reshape(-1, m)
-        U = np.ascontiguousarray(U, dtype=float)
-        T = np.ascontiguousarray(durations, dtype=float)
-        X, S, K, Ls, res, gU, out = self._buffers_for(np.float64)
-        J = self._sweep(self._x0, U, self._p if p is None else np.asarray(p, float), T,
-                        self._offs, self._time_weight, True, X, S, K, Ls, res, gU, out)
-        if not (math.isfinite(J) and np.isfinite(X[-1]).all()):  # see `cost`
+        J, (X, S, K, Ls, res, gU, out) = self._float_sweep(controls, durations, p, True)
+        if J == np.inf:
             return np.inf, None, None
-        return float(J), gU.copy(), out[2 * P:].copy()
+        return J, gU.copy(), out[2 * len(self.model.phases):].copy()
 
     def evaluate(self, controls, durations, p=None, *, gradient=True):
         model = self.model
