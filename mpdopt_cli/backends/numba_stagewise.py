@@ -52,22 +52,17 @@ def _horizon_source(model) -> str:
     """``stage_data`` and ``rollout`` over all phases (unrolled, like ``sweep``)."""
     P = len(model.phases)
     r = residual_offsets(model)
-    data = ["@njit(cache=True)",
-            "def stage_data(X, U, p, T, offs, nth, A, B, H, gu, gx):",
-            "    lam = np.zeros(X.shape[1])"]
-    for i in range(P - 1, -1, -1):
-        data += [f"    a, b = offs[{i}], offs[{i + 1}]",
-                 f"    stage_data_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, nth, lam, A[a:b], "
-                 "B[a:b], H[a:b], gu[a:b], gx[a:b])"]
-    data.append("    return lam")
-    data += ["", "", "@njit(cache=True)",
-             "def stage_data_real(X, U, p, T, offs, nth, A, B, H, gu, gx):",
-             "    lam = np.zeros(X.shape[1])"]
-    for i in range(P - 1, -1, -1):
-        data += [f"    a, b = offs[{i}], offs[{i + 1}]",
-                 f"    stage_real_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, nth, lam, A[a:b], "
-                 "B[a:b], H[a:b], gu[a:b], gx[a:b])"]
-    data.append("    return lam")
+    data = []
+    # the real kernel and its complex-step reference, each over all phases backwards
+    for name, phase_kernel in (("stage_data", "stage_data"), ("stage_data_real", "stage_real")):
+        data += ["@njit(cache=True)",
+                 f"def {name}(X, U, p, T, offs, nth, A, B, H, gu, gx):",
+                 "    lam = np.zeros(X.shape[1])"]
+        for i in range(P - 1, -1, -1):
+            data += [f"    a, b = offs[{i}], offs[{i + 1}]",
+                     f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, nth, lam, "
+                     "A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b])"]
+        data += ["    return lam", "", ""]
     roll = ["@njit(cache=True)",
             "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
             "    n = x0.shape[0]", "    m = Ub.shape[1]", "    ub = np.empty((1, m))",

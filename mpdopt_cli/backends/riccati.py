@@ -123,17 +123,8 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
                 idx[nf] = a
                 nf += 1
         # Cholesky of the free block of Q_uu (δ already added).
-        for a in range(nf):
-            for b in range(a + 1):
-                acc = Quu[idx[a], idx[b]]
-                for c in range(b):
-                    acc -= L[a, c] * L[b, c]
-                if a == b:
-                    if not (acc > 0.0):
-                        return False, 0.0, 0.0
-                    L[a, a] = math.sqrt(acc)
-                else:
-                    L[a, b] = acc / L[b, b]
+        if not _cholesky(Quu, idx, nf, 0.0, L):
+            return False, 0.0, 0.0
         for a in range(m):
             kff[k, a] = 0.0
             for b in range(n):
@@ -141,15 +132,8 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
         # Solve (L Lᵀ) [k K] = -[q_u Q_ux] column by column.
         for col in range(n + 1):
             for a in range(nf):
-                acc = -(qu[idx[a]] if col == n else Qux[idx[a], col])
-                for c in range(a):
-                    acc -= L[a, c] * rhs[c]
-                rhs[a] = acc / L[a, a]
-            for a in range(nf - 1, -1, -1):
-                acc = rhs[a]
-                for c in range(a + 1, nf):
-                    acc -= L[c, a] * rhs[c]
-                rhs[a] = acc / L[a, a]
+                rhs[a] = -(qu[idx[a]] if col == n else Qux[idx[a], col])
+            _cholesky_solve(L, nf, rhs)
             for a in range(nf):
                 if col == n:
                     kff[k, idx[a]] = rhs[a]
@@ -202,38 +186,48 @@ def shifted_newton_step(M, r, last, delta0, delta_min, delta_max, dz):
     """
     n = M.shape[0]
     L = np.zeros((n, n))
+    every = np.arange(n)
     delta = 0.0
-    while True:
-        ok = True
-        for j in range(n):
-            acc = M[j, j] + delta
-            for c in range(j):
-                acc -= L[j, c] * L[j, c]
-            if not acc > 0.0:  # also catches NaN
-                ok = False
-                break
-            L[j, j] = math.sqrt(acc)
-            for i in range(j + 1, n):
-                acc = M[i, j]
-                for c in range(j):
-                    acc -= L[i, c] * L[j, c]
-                L[i, j] = acc / L[j, j]
-        if ok:
-            break
+    while not _cholesky(M, every, n, delta, L):
         if delta == 0.0:
             delta = delta0 if last == 0.0 else max(delta_min, last / 3.0)
         else:
             delta *= 100.0 if last == 0.0 else 8.0
         if delta > delta_max:
             return -1.0
-    for i in range(n):  # L y = -r, then Lᵀ dz = y
-        acc = -r[i]
-        for c in range(i):
-            acc -= L[i, c] * dz[c]
-        dz[i] = acc / L[i, i]
-    for i in range(n - 1, -1, -1):
-        acc = dz[i]
-        for c in range(i + 1, n):
-            acc -= L[c, i] * dz[c]
-        dz[i] = acc / L[i, i]
+    for i in range(n):
+        dz[i] = -r[i]
+    _cholesky_solve(L, n, dz)
     return delta
+
+
+@njit(cache=True)
+def _cholesky(M, idx, nf, shift, L):
+    """L Lᵀ = M[idx, idx] + shift I on the first nf indices; False if not positive definite."""
+    for a in range(nf):
+        for b in range(a + 1):
+            acc = M[idx[a], idx[b]] + (shift if a == b else 0.0)
+            for c in range(b):
+                acc -= L[a, c] * L[b, c]
+            if a == b:
+                if not (acc > 0.0):  # also catches NaN
+                    return False
+                L[a, a] = math.sqrt(acc)
+            else:
+                L[a, b] = acc / L[b, b]
+    return True
+
+
+@njit(cache=True)
+def _cholesky_solve(L, nf, x):
+    """x ← (L Lᵀ)⁻¹ x on the first nf entries, in place (L from ``_cholesky``)."""
+    for a in range(nf):
+        acc = x[a]
+        for c in range(a):
+            acc -= L[a, c] * x[c]
+        x[a] = acc / L[a, a]
+    for a in range(nf - 1, -1, -1):
+        acc = x[a]
+        for c in range(a + 1, nf):
+            acc -= L[c, a] * x[c]
+        x[a] = acc / L[a, a]

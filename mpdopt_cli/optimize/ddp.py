@@ -166,7 +166,7 @@ class _Durations:
 def _narrow(kern, U, lo, hi, failed, delta, model, bisections=3):
     """The least positive definite δ in [failed, delta] to a factor (delta/failed)^(1/8).
 
-    Returns (True, d1, d2, δ) with the kernels' gains those of δ.
+    Returns (d1, d2, δ), the model's change terms of δ; the kernels hold its gains.
     """
     last = delta
     for _ in range(bisections):
@@ -179,7 +179,7 @@ def _narrow(kern, U, lo, hi, failed, delta, model, bisections=3):
             failed = mid
     if last != delta:  # the kernels hold the gains of the last δ tried
         kern.riccati(U, delta, lo, hi)
-    return True, model[0], model[1], delta
+    return model[0], model[1], delta
 
 
 def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
@@ -296,7 +296,7 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                 elif delta_last == 0.0 and failed > 0.0:
                     # a first bracket [δ/100, δ]: narrowed to a factor ~1.8 by
                     # bisection in log δ (a few Riccati passes, no rollout)
-                    ok, d1, d2, delta = _narrow(kern, U, lo, hi, failed, delta, (d1, d2))
+                    d1, d2, delta = _narrow(kern, U, lo, hi, failed, delta, (d1, d2))
                     failed = 0.0
                 zstep = dur.step(kern, z, JT, gpen, n) if ok and dur.nz else (None, 0.0, 0.0)
                 if zstep is None:

@@ -194,7 +194,6 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
                          p=model.p_values.copy(), sources=joined, key=key)
 
 
-
 def _active_block(H: sp.Matrix) -> tuple[sp.Matrix, list[int]]:
     """The rows and columns of a symmetric H that are not identically zero."""
     active = [j for j in range(H.shape[0]) if any(e != 0 for e in H.row(j))]

@@ -221,7 +221,7 @@ def test_narrowed_bracket_leaves_the_gains_of_the_delta_it_returns():
             return delta >= 3.7, -delta, delta / 2
 
     kern = Kernels()
-    ok, d1, d2, delta = ddp._narrow(kern, None, None, None, 1.0, 100.0, (-100.0, 50.0))
-    assert ok and 3.7 <= delta <= 3.7 * 100 ** (1 / 8)
+    d1, d2, delta = ddp._narrow(kern, None, None, None, 1.0, 100.0, (-100.0, 50.0))
+    assert 3.7 <= delta <= 3.7 * 100 ** (1 / 8)
     assert (d1, d2) == (-delta, delta / 2)
     assert kern.calls[-1] == delta
