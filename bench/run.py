@@ -8,7 +8,8 @@ Sections (all measured in one run):
 2. one forward sweep and one forward + adjoint sweep per problem;
 3. the forward sweep against a hand-written numba RK4 loop (cart-pole);
 4. time and peak memory per evaluation for 10² to 10⁵ steps (cart-pole);
-5. compile time, cold (empty cache, fresh interpreter) and cached.
+5. compile time, cold (empty cache, fresh interpreter) and cached;
+6. batched numpy sweeps against B, and lock-step solves of a sweep.
 
 Run: ``.venv/bin/python bench/run.py [--quick]`` from the repository root.
 """
@@ -220,6 +221,54 @@ def section_compile(paths: list[Path]) -> str:
                   "module written"], rows)
 
 
+def section_batched(sizes=(1, 4, 16, 64), runs: int = 8) -> str:
+    """Section 6: batched sweeps of the numpy backend, and lock-step solves."""
+    from mpdopt_cli import solve_many
+    prep = prepare(CARTPOLE, backend="numpy")
+    fast = prepare(CARTPOLE, backend="numba")
+    model, rng = prep.compiled, np.random.default_rng(0)
+    T = np.array([ph.duration for ph in model.phases])
+    rows = []
+    one = per_call(lambda: fast.layout.fun(fast.layout.initial() + 0.1), repeat=5)
+    for B in sizes:
+        U = [0.5 * rng.standard_normal((B, ph.steps, model.m)) for ph in model.phases]
+        TT = np.repeat(T[None], B, axis=0)
+        t = per_call(lambda: prep.backend.evaluate_batch(U, TT), repeat=3, min_s=0.05)
+        rows.append([B, fmt_s(t), fmt_s(t / B), f"{t / B / one:.1f}"])
+    first = table(["trajectories B", "numpy forward + adjoint, B at once", "per trajectory",
+                   "per trajectory / numba's one"], rows)
+    lq = ROOT / "problems" / "lq-double-integrator.toml"
+    values = [1.0 + 0.25 * k for k in range(runs)]
+    problems = [load_problem(lq, [f"initial.x={v}", "solver.method=lbfgs"]) for v in values]
+
+    def clock(fn):
+        start = time.perf_counter()
+        out = fn()
+        return time.perf_counter() - start, out
+
+    timed = {
+        "numpy, one after another": clock(lambda: [solve(p, backend="numpy") for p in problems]),
+        "numpy, lock-step (solve_many)": clock(lambda: solve_many(problems, backend="numpy")),
+        "numba, one after another": clock(lambda: [solve(p, backend="numba") for p in problems]),
+    }
+    alone = timed["numpy, one after another"][1]
+    ref = timed["numpy, one after another"][0]
+    rows = []
+    for label, (wall, results) in timed.items():
+        same = all(r.cost == a.cost and r.nit == a.nit for r, a in zip(results, alone))
+        worst = max(abs(r.cost - a.cost) / abs(a.cost) for r, a in zip(results, alone))
+        rows.append([label, fmt_s(wall), f"{ref / wall:.1f}", sum(r.nit for r in results),
+                     "yes" if same else f"no: max |ΔJ|/J {worst:.1e}"])
+    second = table([f"{runs} L-BFGS solves of lq-double-integrator (initial.x swept)", "wall",
+                    "speed-up", "iterations", "J and iterations = numpy alone"], rows)
+    return (first + f"\n\nnumba's one forward + adjoint sweep: {fmt_s(one)}.\n\n" + second
+            + "\n\nThe numpy sweep's time is its per-operation overhead, so B trajectories "
+            "cost little more than one; lock-step solves share it. The compiled sweep has no "
+            "such overhead and stays faster one at a time, so only the numpy backend batches "
+            "(`solve_many`, `mpdopt batch --backend numpy`). Walls include each solve's "
+            "preparation (model and compiled code from the cache).")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
@@ -261,6 +310,8 @@ def main() -> None:
          section_scaling(preps))
     two = [p for p in paths if p.stem in ("cartpole-swingup", "rover-upright")] or paths[:2]
     emit("5. Compile time, cold and cached (fresh interpreter each)", section_compile(two))
+    emit("6. Batched evaluation: numpy sweeps and lock-step solves", section_batched(
+        runs=4 if args.quick else 8))
 
     total = time.perf_counter() - start
     load = os.getloadavg()

@@ -14,11 +14,12 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0"
 
-from .api import evaluate_controls, prepare, read_results, solve, write_results  # noqa: E402
+from .api import (evaluate_controls, prepare, read_results, solve, solve_many,  # noqa: E402
+                  write_results)
 from .errors import MpdoptError, ProblemError, SolverError  # noqa: E402
 from .result import PhaseResult, Result  # noqa: E402
 from .spec import load_problem  # noqa: E402
 
-__all__ = ["__version__", "load_problem", "prepare", "solve", "write_results",
+__all__ = ["__version__", "load_problem", "prepare", "solve", "solve_many", "write_results",
            "read_results", "evaluate_controls", "Result", "PhaseResult",
            "MpdoptError", "ProblemError", "SolverError"]

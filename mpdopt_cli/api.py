@@ -13,6 +13,7 @@ discrete adjoint) → optimiser → :class:`~mpdopt_cli.result.Result`.
 from __future__ import annotations
 
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Callable
 
@@ -26,7 +27,7 @@ from .spec import Problem, load_problem
 from .symbolic import build_model, compile_model
 from .symbolic.compile import CompiledModel
 
-__all__ = ["load_problem", "prepare", "solve", "write_results", "read_results", "decision_bounds",
+__all__ = ["load_problem", "prepare", "solve", "solve_many", "write_results", "read_results", "decision_bounds",
            "evaluate_controls", "Prepared"]
 
 
@@ -141,41 +142,43 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         start = time.perf_counter()
         ddp.stagewise_for(layout)
         compile_s += time.perf_counter() - start
-    solve_start = time.perf_counter()
-    f0 = layout.cost(w0)
-    if not np.isfinite(f0):
-        opt = None
-        w = w0
-        status, success = 2, False
-        message = "the trajectory is not finite at the initial guess"
-        history, nit, gnorm = [float("inf")], 0, float("nan")
-    else:
-        run = dict(method=method, line_search=line_search,
-                   max_iter=opts.max_iter if max_iter is None else max_iter,
-                   tol=opts.tol if tol is None else tol,
-                   gtol=opts.gtol if gtol is None else gtol,
-                   memory=opts.memory if memory is None else memory,
-                   bounds=bounds, fun_only=layout.cost,
-                   hessp=layout.hessp if method == "newton-cg" else None)
-        if continuation is None:
-            # A warm start is already near the solution as written: no stages.
-            continuation = [] if init is not None else opts.continuation
-        stages = list(continuation)  # max_iter bounds all stages together
-        opt, history, nit = _continue(layout, w0, stages, run, callback)
-        w = opt.x
-        status, success, message = int(opt.status), bool(opt.success), str(opt.message)
-        if stages:
-            message += " (after penalty continuation over " + ", ".join(
-                f"{f:g}" for f in stages) + ")"
-        gnorm = float(opt.gradient_norm)
-    solve_s = time.perf_counter() - solve_start
+    member = getattr(prep.backend, "member", None)  # a lock-step batch (backends/lockstep.py)
+    with member() if member is not None else nullcontext():
+        solve_start = time.perf_counter()
+        f0 = layout.cost(w0)
+        if not np.isfinite(f0):
+            opt = None
+            w = w0
+            status, success = 2, False
+            message = "the trajectory is not finite at the initial guess"
+            history, nit, gnorm = [float("inf")], 0, float("nan")
+        else:
+            run = dict(method=method, line_search=line_search,
+                       max_iter=opts.max_iter if max_iter is None else max_iter,
+                       tol=opts.tol if tol is None else tol,
+                       gtol=opts.gtol if gtol is None else gtol,
+                       memory=opts.memory if memory is None else memory,
+                       bounds=bounds, fun_only=layout.cost,
+                       hessp=layout.hessp if method == "newton-cg" else None)
+            if continuation is None:
+                # A warm start is already near the solution as written: no stages.
+                continuation = [] if init is not None else opts.continuation
+            stages = list(continuation)  # max_iter bounds all stages together
+            opt, history, nit = _continue(layout, w0, stages, run, callback)
+            w = opt.x
+            status, success, message = int(opt.status), bool(opt.success), str(opt.message)
+            if stages:
+                message += " (after penalty continuation over " + ", ".join(
+                    f"{f:g}" for f in stages) + ")"
+            gnorm = float(opt.gradient_norm)
+        solve_s = time.perf_counter() - solve_start
 
-    ev = layout.evaluate(w, gradient=True)
-    failure = ev.failure
-    if failure is not None:
-        status, success = 2, False
-        message = (f"the trajectory is not finite from t = {failure['time']:.6g} s "
-                   f"in phase '{failure['phase']}'; " + message)
+        ev = layout.evaluate(w, gradient=True)
+        failure = ev.failure
+        if failure is not None:
+            status, success = 2, False
+            message = (f"the trajectory is not finite from t = {failure['time']:.6g} s "
+                       f"in phase '{failure['phase']}'; " + message)
     result = _result(prep, w, ev, layout)
     result.success, result.status, result.message = success, status, message
     result.nit, result.nfev = nit, layout.nfev
@@ -191,6 +194,58 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                       "solve_s": solve_s}
     result.wall_time_s = (time.perf_counter() - t_start) + result.timings["load_s"]
     return result
+
+
+def solve_many(problems: list[Problem | str | Path], *, inits: list[Any] | None = None,
+               backend: str | None = None, width: int = 64, **options) -> list[Result]:
+    """Solve several problems, each exactly as :func:`solve` would alone.
+
+    With the numpy reference backend the solves run in lock-step threads:
+    those that share a model (a parameter sweep, the starts of a
+    multi-start) evaluate their sweeps together, one batched sweep per round
+    (:mod:`~mpdopt_cli.backends.lockstep`), which costs about one solve's
+    sweep.  With the compiled backend they run one after the other: its
+    sweep has no per-call overhead to share (``make bench``, table 6).
+
+    Parameters
+    ----------
+    problems : list of Problem or path
+    inits : list, optional
+        One warm start per problem (see :func:`solve`), e.g. the starts of a
+        multi-start of one problem.
+    backend : str, optional
+        Overrides every problem's ``solver.backend``.
+    width : int
+        Most solves running at once.
+    **options
+        Passed to every :func:`solve`.
+
+    Returns
+    -------
+    list of Result
+        In the order of ``problems``.
+    """
+    inits = [None] * len(problems) if inits is None else list(inits)
+    if len(inits) != len(problems):
+        raise ProblemError(f"{len(inits)} initial guesses for {len(problems)} problems",
+                           path="inits")
+    problems = [p if isinstance(p, Problem) else load_problem(p) for p in problems]
+    names = [backend or p.solver.backend for p in problems]
+    if not any(name == "numpy" for name in names):
+        return [solve(p, backend=backend, init=i, **options) for p, i in zip(problems, inits)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .backends import lockstep
+    with lockstep.session() as session:
+        preps = [prepare(p, backend=backend) for p in problems]
+        with ThreadPoolExecutor(max_workers=max(1, min(width, len(preps)))) as pool:
+            futures = [pool.submit(solve, prep, init=i, **options)
+                       for prep, i in zip(preps, inits)]
+            try:
+                return [f.result() for f in futures]
+            except KeyboardInterrupt:
+                session.stop()  # every solve ends at its next sweep, interrupted
+                return [f.result() for f in futures]
 
 
 def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, callback):

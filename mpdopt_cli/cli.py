@@ -110,7 +110,9 @@ def batch(paths: Annotated[list[Path], typer.Argument(
               help="auto | ddp | lbfgs | cg | sd | newton-cg (default: each file's).")] = None,
           max_iter: Annotated[Optional[int], typer.Option(help="Iteration limit.")] = None,
           backend: Annotated[Optional[str], typer.Option(
-              help="auto | numba | numpy (default: each file's, else auto).")] = None,
+              help="auto | numba | numpy (default: each file's, else auto). With numpy "
+                   "the runs go in threads of one process, those of one model in lock-step "
+                   "(one batched sweep for all; --jobs has no effect).")] = None,
           figures: Annotated[bool, typer.Option(
               help="Draw the figures of every results folder.")] = True,
           dask: Annotated[Optional[str], typer.Option(

@@ -1,7 +1,8 @@
 """Backends: the forward RK4 sweep and its exact discrete adjoint.
 
 ``BACKENDS`` maps a name to the class's import path; :func:`make_backend`
-picks one (``"auto"``: the fastest available).  The compiled backend is
+picks one (``"auto"``: the fastest available; ``"numpy"`` inside a
+:func:`lockstep.session` batches the sweeps of solves that share a model).  The compiled backend is
 imported on first use, so commands that never solve (``check`` of a bad
 file, ``schema``) start without loading numba.
 """
@@ -37,6 +38,11 @@ def make_backend(name: str, model) -> Backend:
     if name not in BACKENDS:
         raise ProblemError(f"unknown backend '{name}'; choose one of: auto, "
                            + ", ".join(sorted(BACKENDS)), path="solver.backend")
+    if name == "numpy":
+        from . import lockstep
+        session = lockstep.current()
+        if session is not None:  # solves of one model batch their sweeps
+            return session.backend(model)
     return backend_class(name)(model)
 
 

@@ -120,42 +120,48 @@ class NumpyBackend(Backend):
 
     def evaluate(self, controls, durations, p=None, *, gradient=True):
         batch = [c[None] for c in controls]
-        ev = self.evaluate_batch(batch, np.asarray(durations)[None], p, gradient=gradient)
-        return _unbatch(ev)
+        T = np.asarray(durations)
+        ev = self.evaluate_batch(batch, T[None], p, gradient=gradient)
+        return row(ev, 0, T, self.model, gradient=gradient)
 
-    def evaluate_batch(self, controls, durations, p=None, *, gradient=True) -> Evaluation:
+    def evaluate_batch(self, controls, durations, p=None, *, gradient=True,
+                       x0=None) -> Evaluation:
         """Evaluate B trajectories at once.
 
         Parameters
         ----------
         controls : list of ndarray, each (B, N_i, m)
         durations : ndarray, shape (B, P)
-        p : ndarray, shape (n_p,), optional
+        p : ndarray, shape (n_p,) or (B, n_p), optional
+            Parameters shared by the batch, or one row per trajectory.
+        x0 : ndarray, shape (n,) or (B, n), optional
+            Initial states (default the model's).
 
         Returns
         -------
         Evaluation
             With ``cost`` of shape (B,), ``grad_u`` each (B, N_i, m),
-            ``grad_T`` (B, P), ``states`` each (N_i + 1, B, n).
+            ``grad_T`` (B, P), ``states`` each (N_i + 1, B, n); no ``failure``
+            (:func:`row` finds each trajectory's own).
         """
         model = self.model
         p = model.p if p is None else np.asarray(p)
+        if p.ndim == 2:
+            # The generated callables read p[j]: with one row per trajectory
+            # that is the (B,) column, which broadcasts like x[..., j].
+            p = p.T
         T = np.asarray(durations)
         B = T.shape[0]
         dtype = np.result_type(T, p, *controls)
-        x = np.broadcast_to(model.x0, (B, model.n)).astype(dtype)
+        x = np.broadcast_to(model.x0 if x0 is None else x0, (B, model.n)).astype(dtype)
         t0 = np.zeros(B, T.dtype)
         tapes, running, point, residuals = [], [], [], []
-        failure = None
         with np.errstate(all="ignore"):
             for i, ph in enumerate(model.phases):
                 h = T[:, i] / ph.steps
                 X, S, K, Ls, q = _phase_forward(ph, x, controls[i], p, t0, h)
                 t_end = t0 + T[:, i]
                 Phi, res = ph.point(X[-1], controls[i][:, -1], p, t_end)
-                if failure is None and not np.isfinite(X).all():
-                    failure = failure_point(X[:, 0].real if B == 1 else X.real.max(axis=1),
-                                            float(np.real(t0[0])), float(np.real(h[0])), ph.name)
                 tapes.append((X, S, K, Ls, t0, h, t_end))
                 running.append(q)
                 point.append(Phi)
@@ -170,7 +176,7 @@ class NumpyBackend(Backend):
             if not np.iscomplexobj(cost):
                 cost = np.where(np.isfinite(cost) & finite_x, cost, np.inf)
             ev = Evaluation(cost=cost, states=[t[0] for t in tapes], running=running_arr,
-                            point=point_arr, residuals=residuals, failure=failure)
+                            point=point_arr, residuals=residuals)
             if gradient:
                 self._adjoint(ev, tapes, controls, p, T)
         return ev
@@ -198,9 +204,30 @@ class NumpyBackend(Backend):
         ev.grad_u = grads
 
 
-def _unbatch(ev: Evaluation) -> Evaluation:
+def row(ev: Evaluation, b: int, durations: np.ndarray, model, *,
+        gradient: bool = True) -> Evaluation:
+    """Trajectory ``b`` of a batched evaluation, as :meth:`NumpyBackend.evaluate` returns it.
+
+    Parameters
+    ----------
+    ev : Evaluation
+        From :meth:`NumpyBackend.evaluate_batch`.
+    durations : ndarray, shape (P,)
+        That trajectory's phase durations (to place its failure in time).
+    gradient : bool
+        Whether to include the gradient (None otherwise).
+    """
+    states = [s[:, b] for s in ev.states]
+    failure, t0 = None, 0.0
+    for ph, X, T in zip(model.phases, states, durations):
+        if not np.isfinite(X).all():
+            failure = failure_point(X.real, float(np.real(t0)), float(np.real(T / ph.steps)),
+                                    ph.name)
+            break
+        t0 = t0 + T
+    keep = gradient and ev.grad_u is not None
     return Evaluation(
-        cost=ev.cost[0], states=[s[:, 0] for s in ev.states], running=ev.running[0],
-        point=ev.point[0], residuals=[r[0] for r in ev.residuals],
-        grad_u=None if ev.grad_u is None else [g[0] for g in ev.grad_u],
-        grad_T=None if ev.grad_T is None else ev.grad_T[0], failure=ev.failure)
+        cost=ev.cost[b], states=states, running=ev.running[b],
+        point=ev.point[b], residuals=[r[b] for r in ev.residuals],
+        grad_u=[g[b] for g in ev.grad_u] if keep else None,
+        grad_T=ev.grad_T[b] if keep else None, failure=failure)

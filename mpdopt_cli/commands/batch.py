@@ -29,7 +29,7 @@ from ..console import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, e
 from ..errors import ProblemError
 from ..spec.overrides import parse_key, parse_value
 from .batch_runner import (STATUSES, RunOptions, RunSpec, default_jobs, import_dask,
-                           run_dask, run_local)
+                           run_dask, run_local, run_lockstep)
 
 SUFFIXES = (".toml", ".yaml", ".yml")
 #: Characters kept in a run's folder name; any other run of characters becomes "_".
@@ -286,6 +286,8 @@ def run_batch(paths: Sequence[Path], *, out: Path, jobs: int | None = None,
 
     if dask is not None:
         records = run_dask(specs, options, dask, on_done)
+    elif backend == "numpy":
+        records = run_lockstep(specs, options, on_done)
     else:
         records = run_local(specs, options, jobs or default_jobs(), on_done)
     wall = time.perf_counter() - t0

@@ -203,6 +203,31 @@ def run_local(specs: Sequence[RunSpec], options: RunOptions, jobs: int,
         return _collect(specs, futures, as_completed, on_done, cancel=cancel)
 
 
+def run_lockstep(specs: Sequence[RunSpec], options: RunOptions, on_done: OnDone, *,
+                 width: int = 64) -> list[dict[str, Any]]:
+    """Run in threads of this process, the runs of one model in lock-step.
+
+    With the numpy reference backend, runs that share a model (a ``--sweep``
+    over parameters or initial states) batch their sweeps: one sweep per
+    round evaluates every such run's trial point
+    (:mod:`~mpdopt_cli.backends.lockstep`), for about the cost of one.  Each
+    run's optimiser is unchanged, so its result is what it would be alone.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..backends import lockstep
+    with lockstep.session() as session, \
+            ThreadPoolExecutor(max_workers=max(1, min(width, len(specs)))) as pool:
+        futures = {pool.submit(run_one, spec, options): k for k, spec in enumerate(specs)}
+
+        def cancel() -> None:
+            session.stop()  # the running solves end at their next sweep
+            for future in futures:
+                future.cancel()
+
+        return _collect(specs, futures, as_completed, on_done, cancel=cancel)
+
+
 def run_dask(specs: Sequence[RunSpec], options: RunOptions, address: str,
              on_done: OnDone) -> list[dict[str, Any]]:
     """Run on an existing Dask cluster (the scheduler at ``address``).

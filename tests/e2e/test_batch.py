@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
+from mpdopt_cli import load_problem, solve
 from mpdopt_cli.commands.batch import parse_sweeps, plan_runs, safe_name, split_values
 from mpdopt_cli.errors import ProblemError
 from test_examples import run_mpdopt
@@ -135,6 +136,25 @@ def test_sweep_2x2_gives_4_runs_with_the_quadratic_scaling(tmp_path, problems):
         assert summary["converged"] and summary["cost"] == float(row["cost"])
     doc = json.loads((out / "batch.json").read_text())
     assert doc["runs"][3]["sweep"] == {"initial.x": 2.0, "parameters.m": 3.0}
+
+
+def test_numpy_sweep_runs_in_lockstep_with_each_run_as_alone(tmp_path, problems):
+    """--backend numpy: one batched sweep per round, each run's own result."""
+    out = tmp_path / "out"
+    run_mpdopt("batch", problems / "good.toml", "--out", out, "--no-figures", "--quiet",
+               "--backend", "numpy", "--sweep", "initial.x=1.0,2.0,3.0", cwd=tmp_path)
+    rows = read_rows(out / "batch.csv")
+    assert [r["status"] for r in rows] == ["converged"] * 3
+    for row in rows:
+        alone = solve(load_problem(problems / "good.toml", [f"initial.x={row['initial.x']}"]),
+                      backend="numpy")
+        assert float(row["cost"]) == alone.cost  # the same path to the last bit
+        assert int(row["iterations"]) == alone.nit
+        summary = json.loads((out / row["name"] / "summary.json").read_text())
+        assert summary["backend"] == "numpy"
+    cost = [float(r["cost"]) for r in rows]
+    assert cost[1] == pytest.approx(4 * cost[0], rel=1e-6)
+    assert cost[2] == pytest.approx(9 * cost[0], rel=1e-6)
 
 
 def test_bad_batches_exit_2_before_running(tmp_path, problems):
