@@ -30,7 +30,7 @@ _KERNELS = '''
 def forward_nt_{i}(x0, U, p, t0, h, X):
     # The same arithmetic as forward_{i}, keeping no stage tape (cost only).
     N = U.shape[0]
-    n = x0.shape[0]
+    n = {n}
     xs = np.empty(n, X.dtype)
     ks = np.empty((4, n), X.dtype)
     for j in range(n):
@@ -59,7 +59,7 @@ def forward_nt_{i}(x0, U, p, t0, h, X):
 @njit(cache=True)
 def forward_{i}(x0, U, p, t0, h, X, S, K, Ls):
     N = U.shape[0]
-    n = x0.shape[0]
+    n = {n}
     for j in range(n):
         X[0, j] = x0[j]
     q = 0.0 * X[0, 0]  # the dtype of the tape: float, or complex for H·p
@@ -85,8 +85,8 @@ def forward_{i}(x0, U, p, t0, h, X, S, K, Ls):
 
 @njit(cache=True)
 def backward_{i}(S, K, Ls, U, p, t0, h, lam, gU):
-    n = lam.shape[0]
-    m = U.shape[1]
+    n = {n}
+    m = {m}
     dt = lam.dtype
     return backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, np.empty((n, n), dt),
                            np.empty((n, m), dt), np.empty(n, dt), np.empty(n, dt),
@@ -99,8 +99,8 @@ def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, fx, fu, ft, Lx, Lu, kbar, Xb
     # backward_{i} with its work arrays passed in (callers that run it one
     # step at a time allocate them once).
     N = U.shape[0]
-    n = lam.shape[0]
-    m = U.shape[1]
+    n = {n}
+    m = {m}
     hbar = 0.0 * lam[0]
     sbar = 0.0 * lam[0]
     for k in range(N - 1, -1, -1):
@@ -167,7 +167,7 @@ def _sweep_source(model) -> str:
     r = residual_offsets(model)
     lines = ["@njit(cache=True)",
              "def sweep(x0, U, p, T, offs, tw, grad, X, S, K, Ls, res, gU, out):",
-             "    n = x0.shape[0]", "    m = U.shape[1]", "    dt = X.dtype",
+             f"    n = {model.n}", f"    m = {model.m}", "    dt = X.dtype",
              "    zero = 0.0 * T[0]", "    J = tw * zero"]
     for i in range(P):
         prev = "x0" if i == 0 else f"X[offs[{i}] + {i - 1}]"
@@ -215,7 +215,9 @@ from numba import njit
 def module_source(model) -> str:
     """The whole generated module: phase functions and kernels."""
     funcs = model.sources["numba"].replace("def ", "@njit(cache=True)\ndef ")
-    kernels = "".join(_KERNELS.format(i=i) for i in range(len(model.phases)))
+    # n and m as literals: loops of known length unroll (2x faster on small n)
+    kernels = "".join(_KERNELS.format(i=i, n=model.n, m=model.m)
+                      for i in range(len(model.phases)))
     return _HEADER + "\n\n" + funcs + "\n" + kernels + "\n\n" + _sweep_source(model)
 
 

@@ -65,7 +65,7 @@ def _horizon_source(model) -> str:
         data += ["    return lam", "", ""]
     roll = ["@njit(cache=True)",
             "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
-            "    n = x0.shape[0]", "    m = Ub.shape[1]", "    ub = np.empty((1, m))",
+            f"    n = {model.n}", f"    m = {model.m}", "    ub = np.empty((1, m))",
             "    J = 0.0", "    t0 = 0.0"]
     for i in range(P):
         prev = "x0" if i == 0 else f"X[offs[{i}] + {i - 1}]"
@@ -109,7 +109,8 @@ def module_source(model, sweep_module: str) -> str:
     # the Hessians' active blocks, as constants of the compiled code
     second += "".join(f"\nACT_{name.upper()} = np.array({idx!r}, dtype=np.int64)\n"
                       for name, idx in active.items())
-    phases = "".join(REFERENCE.format(i=i) + REAL.format(i=i) for i in range(P))
+    size = dict(n=model.n, m=model.m)  # literals: loops of known length unroll
+    phases = "".join(REFERENCE.format(i=i, **size) + REAL.format(i=i, **size) for i in range(P))
     return (header + "\n\n" + second + "\n" + CONGRUENCE + phases + "\n\n"
             + _horizon_source(model))
 

@@ -25,8 +25,8 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
     # just after the phase's end, before its point-cost jump; overwritten
     # with the adjoint at the phase's start.
     N = U.shape[0]
-    n = X.shape[1]
-    m = U.shape[1]
+    n = {n}
+    m = {m}
     na = n + nth
     eps = 1e-30
     cdt = np.complex128
@@ -136,8 +136,8 @@ def stage_real_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
     # F = x + h/6 Σ w k, ℓ = h/6 Σ w L), each adding its adjoint-weighted
     # tangent to the T_i row and column.
     N = U.shape[0]
-    n = X.shape[1]
-    m = U.shape[1]
+    n = {n}
+    m = {m}
     na = n + nth
     nv = na + m
     nq = n + m + 1
