@@ -26,6 +26,7 @@ from .result import PhaseResult, Result
 from .spec import Problem, load_problem
 from .symbolic import build_model, compile_model
 from .symbolic.compile import CompiledModel
+from .symbolic.structure import linear_quadratic
 
 __all__ = ["load_problem", "prepare", "solve", "solve_many", "write_results", "read_results", "decision_bounds",
            "evaluate_controls", "Prepared"]
@@ -75,6 +76,15 @@ class Prepared:
         if method == "auto":  # the measured winner wherever it applies (bench/results.md)
             return "ddp" if ddp.applicable(self.layout) is None else "lbfgs"
         return method
+
+    @property
+    def quadratic(self) -> bool:
+        """J is exactly quadratic in the decision vector (no bounds, see
+        :func:`~mpdopt_cli.symbolic.structure.linear_quadratic`)."""
+        if getattr(self, "_quadratic", None) is None:
+            self._quadratic = (decision_bounds(self) is None
+                               and linear_quadratic(self.compiled.symbolic))
+        return self._quadratic
 
     @property
     def smoothing(self) -> bool:
@@ -161,8 +171,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                        bounds=bounds, fun_only=layout.cost,
                        hessp=layout.hessp if method == "newton-cg" else None)
             if continuation is None:
-                # A warm start is already near the solution as written: no stages.
-                continuation = [] if init is not None else opts.continuation
+                continuation = _stages(prep, method, init)
             stages = list(continuation)  # max_iter bounds all stages together
             opt, history, nit = _continue(layout, w0, stages, run, callback)
             w = opt.x
@@ -246,6 +255,22 @@ def solve_many(problems: list[Problem | str | Path], *, inits: list[Any] | None 
             except KeyboardInterrupt:
                 session.stop()  # every solve ends at its next sweep, interrupted
                 return [f.result() for f in futures]
+
+
+def _stages(prep: Prepared, method: str, init: Any) -> list[float]:
+    """The penalty-continuation factors of a solve.
+
+    None on a warm start (already near the solution as written), and none
+    by default for the Newton method on an exactly quadratic J (one step
+    reaches the minimum at any weight, so stages would only repeat it);
+    otherwise the file's.
+    """
+    opts = prep.problem.solver
+    if init is not None:
+        return []
+    if method == "ddp" and "continuation" not in opts.model_fields_set and prep.quadratic:
+        return []
+    return list(opts.continuation)
 
 
 def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, callback):

@@ -186,7 +186,8 @@ class Solver(_Table):
         "Penalty continuation: solve first with every point-constraint weight scaled by "
         "these factors (increasing, each in (0, 1)), each solve warm-starting the next, "
         "then with the weights as written; [] for none. max_iter bounds all stages "
-        "together; skipped when warm-starting (--init)."))
+        "together; skipped when warm-starting (--init), and, unless written in the "
+        "file, by ddp on a linear-quadratic problem (one Newton step is exact there)."))
 
     @field_validator("continuation")
     @classmethod

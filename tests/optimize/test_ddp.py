@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from helpers import complex_step_gradient, prepared, problem_dict, random_w
-from mpdopt_cli import solve
+from mpdopt_cli import prepare, solve
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.optimize import ddp
 
@@ -146,19 +146,26 @@ def test_real_stage_kernel_is_the_complex_step_kernel(case):
 
 
 def test_linear_quadratic_problem_in_one_newton_step():
-    """J is quadratic in U: one exact Newton step lands on the optimum."""
+    """J is quadratic in U: one exact Newton step lands on the optimum, so by
+    default the method runs no penalty-continuation stages there; stages the
+    file asks for are run (one step each, to the same optimum)."""
     from test_lq_optimum import _affine_rk4, _problem
 
     H, g, c = _affine_rk4()
     u_star = np.linalg.solve(H, -g)
     problem = _problem("ddp")
-    problem.solver.continuation = []
-    res = solve(problem)
+    prep = prepare(problem)
+    assert prep.quadratic
+    res = solve(prep)
     assert res.success, res.message
-    assert res.nit == 1
+    assert res.nit == 1 and "continuation" not in res.message
     assert np.max(np.abs(res.w - u_star)) <= 1e-8 * np.max(np.abs(u_star))
     # its step search is the rollout, whatever the file's line search says
     assert (res.method, res.line_search) == ("ddp", "rollout")
+    problem.solver.continuation = [1e-2]  # written in the file: honoured
+    staged = solve(prep)
+    assert staged.nit == 2 and "continuation over 0.01" in staged.message
+    assert np.max(np.abs(staged.w - u_star)) <= 1e-8 * np.max(np.abs(u_star))
 
 
 @pytest.mark.parametrize("descriptor", [False, True])
