@@ -30,6 +30,8 @@ def project_durations(z: np.ndarray, total: float, lo: np.ndarray, hi: np.ndarra
     free : ndarray of bool
         The components not clipped by the projection (where dT/dz = I - 11ᵀ/k).
     """
+    if z.size <= _FEW and not np.iscomplexobj(z):
+        return _project_few(z, total, lo, hi)
     zr = np.real(z)
     # Σ clip(z - τ, lo, hi) is piecewise linear and non-increasing in τ with
     # breakpoints z - hi and z - lo: evaluate it at all of them, then
@@ -56,6 +58,41 @@ def project_durations(z: np.ndarray, total: float, lo: np.ndarray, hi: np.ndarra
         tau = (z[free].sum() - (total - clamped)) / free.sum()
         T[free] = z[free] - tau
     return T, free
+
+
+#: Up to this many durations the projection runs on Python floats: numpy's
+#: per-call overhead on arrays this small cost ~60 µs a projection, which
+#: the optimisers ask for several times an iteration.
+_FEW = 8
+
+
+def _project_few(z: np.ndarray, total: float, lo: np.ndarray, hi: np.ndarray):
+    """:func:`project_durations` for a few real durations, the same arithmetic
+    on Python floats (sums left to right, as numpy's on fewer than 8 terms)."""
+    zs, los, his = z.tolist(), lo.tolist(), hi.tolist()
+    rows = list(zip(zs, los, his))
+    knots = sorted(set([a - b for a, b in zip(zs, his)] + [a - b for a, b in zip(zs, los)]))
+    sums = [sum(min(max(a - t, l), h) for a, l, h in rows) for t in knots]
+    j = next((i for i, v in enumerate(sums) if v <= total), len(knots))
+    if j == 0:
+        tau = knots[0]
+    elif j >= len(knots):
+        tau = knots[-1]
+    else:
+        s0, s1 = sums[j - 1], sums[j]
+        tau = knots[j - 1] + (knots[j] - knots[j - 1]) * (s0 - total) / (s0 - s1)
+    slack = 1e-12 * max(1.0, total)
+    T, free = [], []
+    for a, l, h in rows:
+        shifted = a - tau
+        T.append(min(max(shifted, l), h))
+        free.append(l - slack <= shifted <= h + slack)
+    if any(free):
+        clamped = sum(t for t, f in zip(T, free) if not f)
+        inside = [a for a, f in zip(zs, free) if f]
+        tau = (sum(inside) - (total - clamped)) / len(inside)
+        T = [a - tau if f else t for a, t, f in zip(zs, T, free)]
+    return np.array(T, float), np.array(free, bool)
 
 
 class Layout:
@@ -104,11 +141,29 @@ class Layout:
                     f"their bounds allow {lo.sum():g} to {hi.sum():g} s beside "
                     f"{fixed:g} s of fixed phases", path="horizon")
 
+    def project(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`project_durations` onto this layout's horizon (read-only arrays).
+
+        The last real answer is kept: an iteration asks for the same z
+        several times (durations, the consistency term, the chain rule).
+        """
+        if np.iscomplexobj(z):
+            return project_durations(z, *self._share)
+        key = z.tobytes()
+        last = getattr(self, "_last_projection", None)
+        if last is not None and last[0] == key:
+            return last[1]
+        T, free = project_durations(z, *self._share)
+        T.setflags(write=False)
+        free.setflags(write=False)
+        self._last_projection = (key, (T, free))
+        return T, free
+
     def _durations(self, w: np.ndarray) -> np.ndarray:
         T = self.durations0.astype(np.result_type(w, float))
         if self.free:
             z = self._z(w)
-            T[self.free] = z if self.horizon is None else project_durations(z, *self._share)[0]
+            T[self.free] = z if self.horizon is None else self.project(z)[0]
         return T
 
     def _steps_h(self, T: np.ndarray) -> np.ndarray:
@@ -202,7 +257,7 @@ class Layout:
         gz = gT[self.free]
         if self.horizon is not None:
             # dT/dz = I - 11ᵀ/k on the free durations, 0 on those at a bound.
-            _, free = project_durations(self._z(w), *self._share)
+            _, free = self.project(self._z(w))
             gz = np.where(free, gz - (gz[free].mean() if free.any() else 0.0), 0.0)
         return np.concatenate([gv.reshape(-1), gz])
 
@@ -236,7 +291,7 @@ class Layout:
         if self.horizon is None:
             return 0.0, g
         z = self._z(w)
-        T, free = project_durations(z, *self._share)
+        T, free = self.project(z)
         d = z - T
         # d(z - P(z))/dz = I - J_P, with J_P = I - 11ᵀ/k on the free set, 0 off it.
         g[self.n_controls:] = self.CONSISTENCY * self._off_manifold(d, free)
@@ -269,7 +324,7 @@ class Layout:
         ev = self.reference.evaluate(U, T, self.p, gradient=True)
         Hp = np.imag(self.gradient_vector(ev, wc)) * (scale / eps)
         if self.horizon is not None:  # the consistency term's (Gauss-Newton) Hessian
-            _, free = project_durations(self._z(w), *self._share)
+            _, free = self.project(self._z(w))
             q = self._off_manifold(p[self.n_controls:], free)
             Hp[self.n_controls:] += self.CONSISTENCY * self._off_manifold(q, free)
         return Hp

@@ -45,7 +45,6 @@ import math
 import numpy as np
 from scipy.optimize import OptimizeResult
 
-from ..backends.layout import project_durations
 from ..backends.riccati import shifted_newton_step
 from ..errors import ProblemError
 from .base import outcome
@@ -112,7 +111,7 @@ class _Durations:
         J = np.zeros((len(lay.steps), self.nz))
         Jz = np.eye(self.nz)
         if lay.horizon is not None:
-            _, free = project_durations(z, *lay._share)
+            _, free = lay.project(z)
             Jz = np.zeros((self.nz, self.nz))
             idx = np.flatnonzero(free)
             if idx.size:
@@ -125,7 +124,7 @@ class _Durations:
         lay = self.layout
         if lay.horizon is None:
             return np.zeros((self.nz, self.nz))
-        _, free = project_durations(z, *lay._share)
+        _, free = lay.project(z)
         cols = [lay._off_manifold(lay._off_manifold(e, free), free) for e in np.eye(self.nz)]
         return lay.CONSISTENCY * np.array(cols).T
 
