@@ -8,8 +8,10 @@ modules of the compiled backend (with numba's own cache beside them).
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
+import sys
 from pathlib import Path
 
 
@@ -52,3 +54,27 @@ def write_text(name: str, text: str) -> Path:
     tmp.write_text(text)
     os.replace(tmp, path)
     return path
+
+
+def import_source(name: str, source: str):
+    """Import generated ``source`` as module ``name`` from the cache folder.
+
+    The file is written when missing or different (so numba's cache beside
+    it applies); a module already imported in this process is reused.
+
+    Returns
+    -------
+    module, bool
+        The module and whether its file was written now (a cold compile).
+    """
+    path = cache_dir() / f"{name}.py"
+    cold = not path.exists() or path.read_text() != source
+    if cold:
+        path = write_text(f"{name}.py", source)
+    if name in sys.modules:
+        return sys.modules[name], cold
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sys.modules[name] = module
+    return module, cold

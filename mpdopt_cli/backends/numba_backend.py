@@ -13,15 +13,13 @@ its docstring for the equations); tests hold the two to 1e-12.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 import time
 
 import numba  # noqa: F401  (import error → backend unavailable)
 import numpy as np
 
-from ..cache import cache_dir, write_text
+from ..cache import import_source
 from ..symbolic.codegen import source_hash
 from .base import Backend, Evaluation, failure_point
 
@@ -232,18 +230,7 @@ def load_module(model):
     source = module_source(model)
     # Named by the whole module (kernels included), so two mpdopt versions
     # never overwrite each other's code.
-    name = f"mpdopt_gen_{source_hash(source)}"
-    path = cache_dir() / f"{name}.py"
-    cold = not path.exists() or path.read_text() != source
-    if cold:
-        path = write_text(f"{name}.py", source)
-    if name in sys.modules:
-        return sys.modules[name], cold
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    sys.modules[name] = module
-    return module, cold
+    return import_source(f"mpdopt_gen_{source_hash(source)}", source)
 
 
 class NumbaBackend(Backend):

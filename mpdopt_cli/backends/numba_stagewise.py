@@ -36,16 +36,13 @@ with the very same arithmetic):
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-
 import numpy as np
 
-from ..cache import cache_dir, write_text
+from ..cache import import_source
 from ..symbolic.codegen import source_hash
 from ..symbolic.compile import second_order_source
 from .numba_backend import residual_offsets
-from .riccati import riccati
+from .riccati import sized_riccati
 from .stage_kernels import CONGRUENCE, REAL, REFERENCE
 
 def _horizon_source(model) -> str:
@@ -125,17 +122,7 @@ def load_module(model, sweep_module):
         The sweep's generated module (:func:`.numba_backend.load_module`).
     """
     source = module_source(model, sweep_module.__name__)
-    name = f"mpdopt_ddp_{source_hash(source)}"
-    path = cache_dir() / f"{name}.py"
-    if not path.exists() or path.read_text() != source:
-        path = write_text(f"{name}.py", source)
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    sys.modules[name] = module
-    return module
+    return import_source(f"mpdopt_ddp_{source_hash(source)}", source)[0]
 
 
 class Stagewise:
@@ -174,6 +161,7 @@ class Stagewise:
         self.nodes = K + P
         self.x0 = np.ascontiguousarray(model.x0, dtype=float)
         self.time_weight = float(model.symbolic.time_weight)
+        self._riccati = sized_riccati(na, m)
         self._warm()
 
     def _warm(self) -> None:
@@ -207,7 +195,7 @@ class Stagewise:
         Also leaves the model's value at the start, ½ δξᵀ S0 δξ + s0ᵀ δξ over
         the augmented start state ξ = (x, T), in ``S0`` and ``s0``.
         """
-        return riccati(self.A, self.B, self.H, self.gu, self.gx, float(delta), U, lo, hi,
+        return self._riccati(self.A, self.B, self.H, self.gu, self.gx, float(delta), U, lo, hi,
                        self.kff, self.Kfb, self.S0, self.s0)
 
     def rollout(self, U, X, alpha, T, p, lo, hi, U_new, X_new, dT=None) -> float:

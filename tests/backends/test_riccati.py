@@ -43,3 +43,35 @@ def test_shifted_newton_step_is_numpy_solve_with_the_schedule(shift, last):
 def test_shifted_newton_step_refuses_a_matrix_that_is_not_finite():
     M = np.array([[np.nan, 0.0], [0.0, 1.0]])
     assert shifted_newton_step(M, np.ones(2), 0.0, D0, DMIN, DMAX, np.empty(2)) == -1.0
+
+
+@pytest.mark.parametrize("n, m", [(4, 1), (3, 2)])
+def test_sized_riccati_is_the_generic_recursion(n, m):
+    """The copy compiled for one size does the generic code's arithmetic:
+    the same gains and model change to the last bit, bounds held alike, and
+    the same refusal of a model that is not positive definite."""
+    from mpdopt_cli.backends.riccati import riccati, sized_riccati
+
+    rng = np.random.default_rng(n + m)
+    K = 30
+    A = np.eye(n) + 0.1 * rng.standard_normal((K, n, n))
+    B = rng.standard_normal((K, n, m))
+    H = np.empty((K, n + m, n + m))
+    for k in range(K):
+        G = rng.standard_normal((n + m, n + m))
+        H[k] = G @ G.T
+    gu, gx = rng.standard_normal((K, m)), 0.1 * rng.standard_normal((K, n))
+    lo, hi = np.full(m, -1.0), np.full(m, 1.0)
+    U = rng.uniform(-1.0, 1.0, (K, m))
+    U[::4, 0] = 1.0  # at the upper bound: held where the gradient pushes up
+    fast = sized_riccati(n, m)
+    for delta, Hk in ((0.0, H), (0.5, H), (0.0, H - 50.0 * np.eye(n + m))):
+        outs = []
+        for f in (riccati, fast):
+            buf = (np.zeros((K, m)), np.zeros((K, m, n)), np.zeros((n, n)), np.zeros(n))
+            outs.append((f(A, B, Hk, gu, gx, delta, U, lo, hi, *buf), buf))
+        (r0, b0), (r1, b1) = outs
+        assert r0 == r1
+        for a, b in zip(b0, b1):
+            np.testing.assert_array_equal(a, b)
+    assert not outs[0][0][0]  # the last model (H - 50 I) is indefinite: refused by both
