@@ -344,4 +344,6 @@ class Layout:
         self.nfev += 1
         U, T = self.split(w)
         J = self.backend.cost(U, T, self.p)
-        return J + self._consistency(w)[0] if np.isfinite(J) else np.inf
+        if not np.isfinite(J):
+            return np.inf
+        return J if self.horizon is None else J + self._consistency(w)[0]
