@@ -277,6 +277,8 @@ class Layout:
             if not np.isfinite(ev.cost):
                 return np.inf, np.zeros_like(w)
             cost, g = ev.cost, self.gradient_vector(ev, w)
+        if self.horizon is None:
+            return float(cost), g
         pen, gpen = self._consistency(w)
         return float(cost) + pen, g + gpen
 
