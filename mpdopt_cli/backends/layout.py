@@ -261,14 +261,24 @@ class Layout:
             gz = np.where(free, gz - (gz[free].mean() if free.any() else 0.0), 0.0)
         return np.concatenate([gv.reshape(-1), gz])
 
+    def _flat(self, w: np.ndarray):
+        """(inputs of all phases as one (K, m) array, durations), for a compiled
+        backend that takes them so: no per-phase views to join again."""
+        if self.node_controls:
+            U, T = self.split(w)
+            return np.concatenate(U), T
+        return w[:self.n_controls].reshape(-1, self.m), self._durations(w)
+
     def fun(self, w: np.ndarray) -> tuple[float, np.ndarray]:
         """(J, ∇J) at w: what the optimisers call."""
         lean = getattr(self.backend, "cost_and_gradient", None)
         if lean is not None and np.isrealobj(w):
             # J and its gradient only: no states, residuals or per-phase copies
             self.nfev += 1
-            U, T = self.split(w)
-            cost, gv, gT = lean(U, T, self.p)
+            U, T = self._flat(w)
+            # dJ/dT only where w holds durations or node values (see _chain)
+            cost, gv, gT = lean(U, T, self.p,
+                                durations_gradient=bool(self.free) or self.node_controls)
             if gv is None:
                 return np.inf, np.zeros_like(w)
             g = self._chain(gv, gT, w)
@@ -344,7 +354,8 @@ class Layout:
     def cost(self, w: np.ndarray) -> float:
         """J at w, forward sweep only (what :meth:`fun` returns, without ∇J)."""
         self.nfev += 1
-        U, T = self.split(w)
+        flat = getattr(self.backend, "cost_and_gradient", None) is not None
+        U, T = self._flat(w) if flat else self.split(w)
         J = self.backend.cost(U, T, self.p)
         if not np.isfinite(J):
             return np.inf

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..cache import import_source
 from ..symbolic.codegen import source_hash
+from ..symbolic.compile import adjoint_source
 from .base import Backend, Evaluation, failure_point
 
 _KERNELS = '''
@@ -82,64 +83,67 @@ def forward_{i}(x0, U, p, t0, h, X, S, K, Ls):
 
 
 @njit(cache=True)
-def backward_{i}(S, K, Ls, U, p, t0, h, lam, gU):
+def backward_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad):
     n = {n}
     m = {m}
     dt = lam.dtype
-    return backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, np.empty((n, n), dt),
-                           np.empty((n, m), dt), np.empty(n, dt), np.empty(n, dt),
+    return backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad,
+                           np.empty(p.shape[0] + n + 1, dt),
                            np.empty(m, dt), np.empty((4, n), dt), np.empty(n, dt),
                            np.empty(n, dt))
 
 
 @njit(cache=True)
-def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, fx, fu, ft, Lx, Lu, kbar, Xb, lam_new):
+def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new):
     # backward_{i} with its work arrays passed in (callers that run it one
-    # step at a time allocate them once).
+    # step at a time allocate them once).  Each stage's adjoint is one
+    # vector-Jacobian product, vjp_{i} of wᵀf + c L with the weights
+    # w = k̄_s, c = l̄_s after p in pw.  tgrad: also the adjoints of h and
+    # of the phase's start (hbar, sbar; else returned as 0).
     N = U.shape[0]
     n = {n}
     m = {m}
+    npar = p.shape[0]
+    for j in range(npar):
+        pw[j] = p[j]
     hbar = 0.0 * lam[0]
     sbar = 0.0 * lam[0]
     for k in range(N - 1, -1, -1):
         u = U[k]
         for s in range(4):
             w = 1.0 if (s == 0 or s == 3) else 2.0
-            acc = Ls[k, s]
             for j in range(n):
-                acc += K[k, s, j] * lam[j]
                 kbar[s, j] = w / 6.0 * h * lam[j]
-            hbar += w / 6.0 * acc
+            if tgrad:
+                acc = Ls[k, s]
+                for j in range(n):
+                    acc += K[k, s, j] * lam[j]
+                hbar += w / 6.0 * acc
         for j in range(n):
             lam_new[j] = lam[j]
         for r in range(m):
             gU[k, r] = 0.0 * lam[0]
         for s in range(3, -1, -1):
             w = 1.0 if (s == 0 or s == 3) else 2.0
-            lb = w / 6.0 * h
             c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-            Lt = jac_{i}(S[k, s], u, p, t0 + (k + c) * h, fx, fu, ft, Lx, Lu)
-            tb = Lt * lb
             for j in range(n):
-                tb += ft[j] * kbar[s, j]
-                acc = Lx[j] * lb
-                for r in range(n):
-                    acc += fx[r, j] * kbar[s, r]
-                Xb[j] = acc
+                pw[npar + j] = kbar[s, j]
+            pw[npar + n] = w / 6.0 * h
+            tb = vjp_{i}(S[k, s], u, pw, t0 + (k + c) * h, Xb, gk)
             for c2 in range(m):
-                acc = Lu[c2] * lb
-                for r in range(n):
-                    acc += fu[r, c2] * kbar[s, r]
-                gU[k, c2] += acc
-            sbar += tb
-            hbar += (k + c) * tb
+                gU[k, c2] += gk[c2]
             for j in range(n):
                 lam_new[j] += Xb[j]
             if s > 0:
                 a = 1.0 if s == 3 else 0.5
                 for j in range(n):
                     kbar[s - 1, j] += a * h * Xb[j]
-                    hbar += a * K[k, s - 1, j] * Xb[j]
+            if tgrad:
+                sbar += tb
+                hbar += (k + c) * tb
+                if s > 0:
+                    for j in range(n):
+                        hbar += a * K[k, s - 1, j] * Xb[j]
         for j in range(n):
             lam[j] = lam_new[j]
     return hbar, sbar
@@ -157,6 +161,9 @@ def residual_offsets(model) -> list[int]:
 def _sweep_source(model) -> str:
     """One compiled call for the whole horizon: every phase forward, the point
     costs, then (when asked) the adjoint back through every phase and dJ/dT.
+
+    ``grad``: 0 J alone, 1 also dJ/dU (``out``'s dJ/dT part then not
+    meaningful), 2 also dJ/dT.
 
     Phases are unrolled (each has its own functions); step counts are run-time
     inputs (``offs``), so ``--set phases[0].steps=...`` reuses the code.
@@ -182,7 +189,11 @@ def _sweep_source(model) -> str:
             f"    Phi = point_{i}(X[b + {i}], U[b - 1], p, te_{i}, res[{r[i]}:{r[i + 1]}])",
             f"    out[{i}] = q", f"    out[{P + i}] = Phi", "    J += q + Phi + tw * T[" + str(i) + "]",
         ]
-    lines += ["    if not grad:", "        return J",
+    # A non-finite last node makes J NaN (0·x is 0 for finite x, NaN else):
+    # RK4 never makes a non-finite state finite again, so the last node
+    # stands for the trajectory and the caller tests J alone.
+    lines += ["    for j in range(n):", f"        J += 0.0 * X[offs[{P}] + {P - 1}, j]",
+              "    if not grad:", "        return J",
               "    lam = np.zeros(n, dt)", "    Phx = np.empty(n, dt)", "    Phu = np.empty(m, dt)",
               "    after = zero"]
     for i in range(P - 1, -1, -1):
@@ -192,7 +203,7 @@ def _sweep_source(model) -> str:
             "    for j in range(n):",
             "        lam[j] += Phx[j]",
             f"    hb, sb = backward_{i}(S[a:b], K[a:b], Ls[a:b], U[a:b], p, t0_{i}, h_{i}, lam, "
-            "gU[a:b])",
+            "gU[a:b], grad > 1)",
             "    for j in range(m):",
             "        gU[b - 1, j] += Phu[j]",
             f"    out[{2 * P + i}] = hb / (b - a) + eb + after + tw",
@@ -212,7 +223,8 @@ from numba import njit
 
 def module_source(model) -> str:
     """The whole generated module: phase functions and kernels."""
-    funcs = model.sources["numba"].replace("def ", "@njit(cache=True)\ndef ")
+    funcs = (model.sources["numba"] + "\n\n" + adjoint_source(model)).replace(
+        "def ", "@njit(cache=True)\ndef ")
     # n and m as literals: loops of known length unroll (2x faster on small n)
     kernels = "".join(_KERNELS.format(i=i, n=model.n, m=model.m)
                       for i in range(len(model.phases)))
@@ -283,33 +295,47 @@ class NumbaBackend(Backend):
                                   np.empty(3 * P, dtype))            # q, Φ, dJ/dT
         return self._buffers[key]
 
-    def _float_sweep(self, controls, durations, p, gradient: bool):
-        """One float64 sweep; (J or inf, the buffers).  The last node alone is
-        checked: x_{k+1} = x_k + h/6 (...) is never finite after a non-finite
-        x_k, and each phase starts from the previous one's end."""
+    def _float_sweep(self, controls, durations, p, gradient: int):
+        """One float64 sweep; (J or inf, the buffers).
+
+        ``gradient``: 0 J alone, 1 also dJ/dU, 2 also dJ/dT (the sweep's
+        ``grad``; always an int, so one compiled signature serves all).
+
+        ``controls`` is the list of U_i, or all phases' inputs as one (K, m)
+        array.  J is finite only with a finite trajectory (the sweep makes it
+        NaN otherwise, from the last node).
+        """
         m = self.model.m
-        U = (np.concatenate(controls) if len(controls) > 1 else controls[0]).reshape(-1, m)
+        if isinstance(controls, np.ndarray):
+            U = controls
+        else:
+            U = (np.concatenate(controls) if len(controls) > 1 else controls[0]).reshape(-1, m)
         U = np.ascontiguousarray(U, dtype=float)
         T = np.ascontiguousarray(durations, dtype=float)
         buffers = self._buffers_for(np.float64)
         # (compiled code sets no floating-point flags numpy would warn about)
         J = self._sweep(self._x0, U, self._p if p is None else np.asarray(p, float), T,
                         self._offs, self._time_weight, gradient, *buffers)
-        if not (math.isfinite(J) and np.isfinite(buffers[0][-1]).all()):
+        if not math.isfinite(J):
             return np.inf, buffers
         return float(J), buffers
 
     def cost(self, controls, durations, p=None) -> float:
-        """J alone: one forward sweep without tape, and no result arrays."""
-        return self._float_sweep(controls, durations, p, False)[0]
+        """J alone: one forward sweep without tape, and no result arrays
+        (``controls`` as in :meth:`_float_sweep`)."""
+        return self._float_sweep(controls, durations, p, 0)[0]
 
-    def cost_and_gradient(self, controls, durations, p=None):
+    def cost_and_gradient(self, controls, durations, p=None, *, durations_gradient=True):
         """J, dJ/dU (K, m) over all phases' steps and dJ/dT (P,), in float64.
 
         What an optimiser needs and nothing else (no states or residuals
         copied out); ``(inf, None, None)`` where the trajectory is not finite.
+        Without ``durations_gradient`` the adjoint skips the step's and the
+        start times' terms and dJ/dT is not meaningful (for a decision vector
+        without durations).
         """
-        J, (X, S, K, Ls, res, gU, out) = self._float_sweep(controls, durations, p, True)
+        J, (X, S, K, Ls, res, gU, out) = self._float_sweep(controls, durations, p,
+                                                           2 if durations_gradient else 1)
         if J == np.inf:
             return np.inf, None, None
         return J, gU.copy(), out[2 * len(self.model.phases):].copy()
@@ -325,7 +351,8 @@ class NumbaBackend(Backend):
         X, S, K, Ls, res, gU, out = self._buffers_for(dtype)
         with np.errstate(all="ignore"):
             cost = self._sweep(model.x0.astype(dtype), U, p, T, self._offs,
-                               float(model.symbolic.time_weight), gradient, X, S, K, Ls, res,
+                               float(model.symbolic.time_weight), 2 if gradient else 0,
+                               X, S, K, Ls, res,
                                gU, out)
         offs = self._offs
         states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]

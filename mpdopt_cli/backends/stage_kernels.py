@@ -45,11 +45,8 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
     Phu = np.empty(m, cdt)
     lam_new = np.empty(n)
     # backward_ws_{i}'s work arrays, allocated once for all steps
-    w_fx = np.empty((n, n), cdt)
-    w_fu = np.empty((n, m), cdt)
-    w_ft = np.empty(n, cdt)
-    w_Lx = np.empty(n, cdt)
-    w_Lu = np.empty(m, cdt)
+    w_pw = np.empty(p.shape[0] + n + 1, cdt)
+    w_gk = np.empty(m, cdt)
     w_kbar = np.empty((4, n), cdt)
     w_Xb = np.empty(n, cdt)
     w_lam = np.empty(n, cdt)
@@ -90,8 +87,8 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
                 eb = point_grad_{i}(Xc[1], uc[0], pc, tec, Phx, Phu)
                 for j in range(n):
                     lamc[j] += Phx[j]
-            hb, sb = backward_ws_{i}(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc, w_fx, w_fu, w_ft,
-                                     w_Lx, w_Lu, w_kbar, w_Xb, w_lam)
+            hb, sb = backward_ws_{i}(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc, True, w_pw, w_gk,
+                                     w_kbar, w_Xb, w_lam)
             if k == N - 1:
                 for r in range(m):
                     gUc[0, r] += Phu[r]

@@ -200,6 +200,41 @@ def _active_block(H: sp.Matrix) -> tuple[sp.Matrix, list[int]]:
     return H.extract(active, active), active
 
 
+def _stage_weights(model: SymbolicModel, phase: SymbolicPhase):
+    """wᵀf + c L of one RK4 stage, with its adjoint weights w (n,) and c ()."""
+    weights = [sp.Symbol(f"weight {j}", real=True) for j in range(model.n + 1)]
+    f = explicit_rhs(phase)
+    e = sum((weights[j] * f[j] for j in range(model.n)), sp.Integer(0))
+    return e + weights[-1] * as_expr(phase.running), weights
+
+
+def adjoint_source(compiled: CompiledModel) -> str:
+    """numba source of ``vjp_{i}`` for every phase: one RK4 stage's adjoint.
+
+    ``vjp_{i}(x, u, pw, t, out_vx, out_vu) -> vt`` with pw = (p, w, c) gives
+    ∇_x, ∇_u and ∂_t of wᵀf + c L, i.e. f_xᵀw + c L_x, f_uᵀw + c L_u and
+    f_tᵀw + c L_t: the stage's vector-Jacobian product formed symbolically
+    (its zeros and common factors never computed) instead of a Jacobian
+    times a vector.  Cached beside the model's source, under its key.
+    """
+    name = f"vjp_{compiled.key}.json"
+    cached = read_json(name)
+    if cached and isinstance(cached.get("numba"), str):
+        return cached["numba"]
+    model = compiled.symbolic
+    parts = []
+    for i, ph in enumerate(model.phases):
+        e, weights = _stage_weights(model, ph)
+        vu = sp.Matrix([sp.diff(e, s) for s in model.u]) if model.u else sp.zeros(0, 1)
+        outs = [Output("vx", sp.Matrix([sp.diff(e, s) for s in model.x])), Output("vu", vu),
+                Output("vt", sp.diff(e, model.t))]
+        parts.append(generate(f"vjp_{i}", outs, model.x, model.u, list(model.p) + weights,
+                              model.t, "numba"))
+    source = "\n\n".join(parts)
+    write_json(name, {"numba": source})
+    return source
+
+
 def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
                          ) -> tuple[dict[str, tuple[list[Output], list[int]]], list[sp.Symbol]]:
     """Second derivatives of one phase over q = (x, u, t), for the stagewise Newton step.
@@ -219,10 +254,7 @@ def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
         The n + 1 extra parameters (w, then c), appended to ``model.p``.
     """
     q = list(model.x) + list(model.u) + [model.t]
-    weights = [sp.Symbol(f"weight {j}", real=True) for j in range(model.n + 1)]
-    f = explicit_rhs(phase)
-    e = sum((weights[j] * f[j] for j in range(model.n)), sp.Integer(0))
-    e += weights[-1] * as_expr(phase.running)
+    e, weights = _stage_weights(model, phase)
     stage, s_act = _active_block(sp.hessian(e, q))
     point, p_act = _active_block(sp.hessian(as_expr(phase.point), q))
     return ({"hess": ([Output("H", stage, matrix=True)], s_act),
