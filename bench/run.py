@@ -215,10 +215,22 @@ def section_compile(paths: list[Path]) -> str:
                              fmt_s(r["backend_s"]), fmt_s(r["kernels_s"]),
                              fmt_s(r["compile_s"]), fmt_s(r["first_eval_s"]), fmt_s(wall),
                              "yes" if r["cold"] else "no"])
-    return table(["problem", "run", "import mpdopt", "load file", "sympy model + codegen",
+    text = table(["problem", "run", "import mpdopt", "load file", "sympy model + codegen",
                   "numba backend (sweep)", "ddp kernels", "compile_s (total)",
                   "first evaluation", "process wall",
                   "module written"], rows)
+    floor = []
+    with tempfile.TemporaryDirectory(prefix="mpdopt-bench-") as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "numba"))
+        for _ in range(2):
+            out = subprocess.run([sys.executable, str(HERE / "numba_floor.py")], env=env,
+                                 capture_output=True, text=True, check=True, cwd=ROOT)
+            floor.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    return text + (f"\n\nnumba's own floor (`bench/numba_floor.py`, fresh interpreters): "
+                   f"import {fmt_s(floor[1]['import_s'])}, first call of a trivial cached "
+                   f"`@njit` function {fmt_s(floor[1]['first_call_s'])} "
+                   f"(compiling it: {fmt_s(floor[0]['first_call_s'])}); every process pays "
+                   "numba's initialisation once, in the numba backend's column above.")
 
 
 def section_batched(sizes=(1, 4, 16, 64), runs: int = 8) -> str:

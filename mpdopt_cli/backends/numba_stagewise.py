@@ -93,8 +93,12 @@ def _horizon_source(model) -> str:
     return "\n".join(data) + "\n\n\n" + "\n".join(roll) + "\n"
 
 
-def module_source(model, sweep_module: str) -> str:
-    """The generated module; ``sweep_module`` is the name of the sweep's module."""
+def module_source(model, sweep_module: str, nth: int = 0) -> str:
+    """The generated module; ``sweep_module`` is the name of the sweep's module.
+
+    ``nth`` (0, or P with the durations as states of the recursion) is a
+    literal of the stage kernels, like n and m: one module per value.
+    """
     P = len(model.phases)
     names = [f"{f}_{i}" for i in range(P)
              for f in ("forward", "forward_nt", "backward_ws", "jac", "point", "point_grad")]
@@ -106,13 +110,13 @@ def module_source(model, sweep_module: str) -> str:
     # the Hessians' active blocks, as constants of the compiled code
     second += "".join(f"\nACT_{name.upper()} = np.array({idx!r}, dtype=np.int64)\n"
                       for name, idx in active.items())
-    size = dict(n=model.n, m=model.m)  # literals: loops of known length unroll
+    size = dict(n=model.n, m=model.m, nth=nth)  # literals: loops of known length unroll
     phases = "".join(REFERENCE.format(i=i, **size) + REAL.format(i=i, **size) for i in range(P))
     return (header + "\n\n" + second + "\n" + CONGRUENCE + phases + "\n\n"
             + _horizon_source(model))
 
 
-def load_module(model, sweep_module):
+def load_module(model, sweep_module, nth: int = 0):
     """Import (compile, or load from numba's cache) the stagewise module.
 
     Parameters
@@ -121,7 +125,7 @@ def load_module(model, sweep_module):
     sweep_module : module
         The sweep's generated module (:func:`.numba_backend.load_module`).
     """
-    source = module_source(model, sweep_module.__name__)
+    source = module_source(model, sweep_module.__name__, nth)
     return import_source(f"mpdopt_ddp_{source_hash(source)}", source)[0]
 
 
@@ -140,12 +144,12 @@ class Stagewise:
     """
 
     def __init__(self, model, sweep_module, durations: bool = False) -> None:
-        self.module = load_module(model, sweep_module)
         self.model = model
         steps = [ph.steps for ph in model.phases]
         self.offs = np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
         K, P, n, m = int(self.offs[-1]), len(steps), model.n, model.m
         self.nth = P if durations else 0
+        self.module = load_module(model, sweep_module, self.nth)
         na = n + self.nth
         self.A = np.zeros((K, na, na))
         self.A[:, n:, n:] = np.eye(self.nth)  # dT/dt = 0

@@ -27,6 +27,7 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
     N = U.shape[0]
     n = {n}
     m = {m}
+    nth = {nth}  # the argument's value, as a literal: its branches fold
     na = n + nth
     eps = 1e-30
     cdt = np.complex128
@@ -135,6 +136,7 @@ def stage_real_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
     N = U.shape[0]
     n = {n}
     m = {m}
+    nth = {nth}  # the argument's value, as a literal: its branches fold
     na = n + nth
     nv = na + m
     nq = n + m + 1
