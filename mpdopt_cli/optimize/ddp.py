@@ -98,10 +98,16 @@ class _Durations:
 
     def T(self, z) -> np.ndarray:
         """All P durations for duration variables z, seconds."""
+        if self.layout.horizon is None:  # z are the free durations themselves
+            T = self.layout.durations0.copy()
+            T[self.layout.free] = z
+            return T
         return np.ascontiguousarray(self.layout._durations(self._full(z)), float)
 
     def penalty(self, z) -> tuple[float, np.ndarray]:
         """The consistency term (0 without a horizon) and its gradient in z."""
+        if self.layout.horizon is None:
+            return 0.0, np.zeros(self.nz)
         pen, g = self.layout._consistency(self._full(z))
         return pen, np.asarray(g[self.layout.n_controls:], float)
 
@@ -249,8 +255,7 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
     delta_last = 0.0
     try:
         while True:
-            with np.errstate(all="ignore"):
-                gu = kern.data(U, X, T, p)
+            gu = kern.data(U, X, T, p)  # compiled: sets no flags numpy would warn about
             st["nhev"] += 1
             layout.nfev += 1
             gpen = dur.penalty(z)[1]
@@ -305,10 +310,9 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                     for alpha in ALPHAS:
                         z_new = z if dz is None else np.clip(z + alpha * dz, dur.lo, dur.hi)
                         T_new = T if dz is None else dur.T(z_new)
-                        with np.errstate(all="ignore"):
-                            f_new = kern.rollout(U, X, alpha, T_new, p, lo, hi, U_try, X_try,
-                                                 T_new - T) + (dur.penalty(z_new)[0]
-                                                               if dur.nz else 0.0)
+                        f_new = kern.rollout(U, X, alpha, T_new, p, lo, hi, U_try, X_try,
+                                             T_new - T) + (dur.penalty(z_new)[0]
+                                                           if dur.nz else 0.0)
                         layout.nfev += 1
                         predicted = -(alpha * (d1 + e1) + alpha * alpha * (d2 + e2))
                         if np.isfinite(f_new) and f_new < f and f - f_new >= c1 * predicted:
