@@ -111,8 +111,11 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
     second += "".join(f"\nACT_{name.upper()} = np.array({idx!r}, dtype=np.int64)\n"
                       for name, idx in active.items())
     size = dict(n=model.n, m=model.m, nth=nth)  # literals: loops of known length unroll
+    congruences = "".join(CONGRUENCE.format(name=name, upper=name.upper(), na=len(idx),
+                                            nv=model.n + nth + model.m)
+                          for name, idx in active.items())
     phases = "".join(REFERENCE.format(i=i, **size) + REAL.format(i=i, **size) for i in range(P))
-    return (header + "\n\n" + second + "\n" + CONGRUENCE + phases + "\n\n"
+    return (header + "\n\n" + second + "\n" + congruences + phases + "\n\n"
             + _horizon_source(model))
 
 

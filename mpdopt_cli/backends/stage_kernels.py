@@ -13,7 +13,8 @@ active blocks ``ACT_HESS_{i}``, ``ACT_POINT_HESS_{i}``).
     ``stage_data_{i}``: the same from complex steps through one RK4 step and
     its adjoint per column (the tests' reference).
 ``CONGRUENCE``
-    ``_congruence``: out += D_aᵀ H D_a on a node's active block.
+    ``_congruence_{name}``: out += D_aᵀ H D_a on the active block of the
+    Hessian ``{name}`` (formatted once per Hessian function).
 """
 
 REFERENCE = '''
@@ -291,10 +292,10 @@ def stage_real_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
             pw[npar + n] = w / 6.0 * h
             if ACT_HESS_{i}.shape[0] > 0:
                 hess_{i}(S[0, s], u, pw, tk + c * h, Hs)
-                _congruence(Hs, Ds[s], ACT_HESS_{i}, HD, Hk)
+                _congruence_hess_{i}(Hs, Ds[s], HD, Hk)
         if k == N - 1 and ACT_POINT_HESS_{i}.shape[0] > 0:
             point_hess_{i}(Xs[1], u, p, te, Hs)
-            _congruence(Hs, DF, ACT_POINT_HESS_{i}, HD, Hk)
+            _congruence_point_hess_{i}(Hs, DF, HD, Hk)
         if nth > 0:
             # the products with h: tv = Σ_s>0 c_s z̄_sᵀdk_(s-1) + Σ_s w_s/6 (λ'ᵀdk_s + dL_s)
             for b in range(nv):
@@ -327,13 +328,15 @@ def stage_real_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
 
 CONGRUENCE = '''
 @njit(cache=True)
-def _congruence(Hs, D, act, HD, out):
-    # The upper triangle of out (nv, nv) += D_aᵀ Hs D_a, where Hs (na, na) is a
-    # node's Hessian on its active block, act (na,) the block's rows of
+def _congruence_{name}(Hs, D, HD, out):
+    # The upper triangle of out (nv, nv) += D_aᵀ Hs D_a, where Hs (na, na) is
+    # {name}'s Hessian on its active block, act (na,) the block's rows of
     # D (nq, nv) and D_a = D[act]; zero entries skipped (tangents are sparse
-    # too).  HD (>= na, nv) is work space.
-    na = act.shape[0]
-    nv = D.shape[1]
+    # too).  HD (>= na, nv) is work space.  The block and the sizes are
+    # literals (the loops unroll).
+    act = ACT_{upper}
+    na = {na}
+    nv = {nv}
     for a in range(na):
         for b in range(nv):
             HD[a, b] = 0.0
