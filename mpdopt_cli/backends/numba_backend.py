@@ -28,10 +28,17 @@ _KERNELS = '''
 @njit(cache=True)
 def forward_nt_{i}(x0, U, p, t0, h, X):
     # The same arithmetic as forward_{i}, keeping no stage tape (cost only).
+    n = {n}
+    return forward_nt_ws_{i}(x0, U, p, t0, h, X, np.empty(n, X.dtype),
+                             np.empty((4, n), X.dtype))
+
+
+@njit(cache=True)
+def forward_nt_ws_{i}(x0, U, p, t0, h, X, xs, ks):
+    # forward_nt_{i} with its work arrays passed in (the rollout runs it one
+    # step at a time).
     N = U.shape[0]
     n = {n}
-    xs = np.empty(n, X.dtype)
-    ks = np.empty((4, n), X.dtype)
     for j in range(n):
         X[0, j] = x0[j]
     q = 0.0 * X[0, 0]
