@@ -28,37 +28,17 @@ _KERNELS = '''
 @njit(cache=True)
 def forward_nt_{i}(x0, U, p, t0, h, X):
     # The same arithmetic as forward_{i}, keeping no stage tape (cost only).
-    n = {n}
-    return forward_nt_ws_{i}(x0, U, p, t0, h, X, np.empty(n, X.dtype),
-                             np.empty((4, n), X.dtype))
-
-
-@njit(cache=True)
-def forward_nt_ws_{i}(x0, U, p, t0, h, X, xs, ks):
-    # forward_nt_{i} with its work arrays passed in (the rollout runs it one
-    # step at a time).
     N = U.shape[0]
     n = {n}
+    xs = np.empty(n, X.dtype)
+    ks = np.empty((4, n), X.dtype)
     for j in range(n):
         X[0, j] = x0[j]
     q = 0.0 * X[0, 0]
     for k in range(N):
         t = t0 + k * h
         u = U[k]
-        l0 = rhs_{i}(X[k], u, p, t, ks[0])
-        for j in range(n):
-            xs[j] = X[k, j] + 0.5 * h * ks[0, j]
-        l1 = rhs_{i}(xs, u, p, t + 0.5 * h, ks[1])
-        for j in range(n):
-            xs[j] = X[k, j] + 0.5 * h * ks[1, j]
-        l2 = rhs_{i}(xs, u, p, t + 0.5 * h, ks[2])
-        for j in range(n):
-            xs[j] = X[k, j] + 1.0 * h * ks[2, j]
-        l3 = rhs_{i}(xs, u, p, t + 1.0 * h, ks[3])
-        for j in range(n):
-            X[k + 1, j] = X[k, j] + h / 6.0 * (ks[0, j] + 2.0 * ks[1, j]
-                                              + 2.0 * ks[2, j] + ks[3, j])
-        q += h / 6.0 * (l0 + 2.0 * l1 + 2.0 * l2 + l3)
+{step}
     return q
 
 
@@ -156,6 +136,27 @@ def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam
     return hbar, sbar
 '''
 
+def rk4_step(i: int, row: str, indent: int, u: str = "u") -> str:
+    """Source of one RK4 step of phase i without a tape, X[row] → X[row + 1].
+
+    With the input ``u`` held and the step's start time t, work arrays xs (n,), ks (4, n)
+    and h, n in scope; adds the step's h/6 Σ w_s L_s to q.  Written into the
+    cost-only forward sweep and, inline, into the ddp rollout (a call per step
+    would not be inlined: the rollout ran 2x slower through one), so both
+    integrate with the same arithmetic.
+    """
+    x = f"X[{row}]"
+    lines = [f"l0 = rhs_{i}({x}, {u}, p, t, ks[0])"]
+    for s, (a, c) in enumerate((("0.5", "0.5"), ("0.5", "0.5"), ("1.0", "1.0"))):
+        lines += ["for j in range(n):", f"    xs[j] = X[{row}, j] + {a} * h * ks[{s}, j]",
+                  f"l{s + 1} = rhs_{i}(xs, {u}, p, t + {c} * h, ks[{s + 1}])"]
+    lines += ["for j in range(n):",
+              f"    X[{row} + 1, j] = X[{row}, j] + h / 6.0 * (ks[0, j] + 2.0 * ks[1, j]",
+              "                                      + 2.0 * ks[2, j] + ks[3, j])",
+              "q += h / 6.0 * (l0 + 2.0 * l1 + 2.0 * l2 + l3)"]
+    return "\n".join(" " * indent + line for line in lines)
+
+
 def residual_offsets(model) -> list[int]:
     """Where each phase's point-constraint residual starts in the packed ``res``
     buffer of the kernels (length P + 1, the last entry its size)."""
@@ -233,7 +234,7 @@ def module_source(model) -> str:
     funcs = (model.sources["numba"] + "\n\n" + adjoint_source(model)).replace(
         "def ", "@njit(cache=True)\ndef ")
     # n and m as literals: loops of known length unroll (2x faster on small n)
-    kernels = "".join(_KERNELS.format(i=i, n=model.n, m=model.m)
+    kernels = "".join(_KERNELS.format(i=i, n=model.n, m=model.m, step=rk4_step(i, "k", 8))
                       for i in range(len(model.phases)))
     return _HEADER + "\n\n" + funcs + "\n" + kernels + "\n\n" + _sweep_source(model)
 
