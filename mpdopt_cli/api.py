@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from contextlib import nullcontext
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
@@ -77,14 +78,11 @@ class Prepared:
             return "ddp" if ddp.applicable(self.layout) is None else "lbfgs"
         return method
 
-    @property
+    @cached_property
     def quadratic(self) -> bool:
         """J is exactly quadratic in the decision vector (no bounds, see
         :func:`~mpdopt_cli.symbolic.structure.linear_quadratic`)."""
-        if getattr(self, "_quadratic", None) is None:
-            self._quadratic = (decision_bounds(self) is None
-                               and linear_quadratic(self.compiled.symbolic))
-        return self._quadratic
+        return decision_bounds(self) is None and linear_quadratic(self.compiled.symbolic)
 
     @property
     def smoothing(self) -> bool:
@@ -260,8 +258,8 @@ def solve_many(problems: list[Problem | str | Path], *, inits: list[Any] | None 
 def _stages(prep: Prepared, method: str, init: Any) -> list[float]:
     """The penalty-continuation factors of a solve.
 
-    None on a warm start (already near the solution as written), and none
-    by default for the Newton method on an exactly quadratic J (one step
+    No stages on a warm start (already near the solution as written), and
+    none by default for the Newton method on an exactly quadratic J (one step
     reaches the minimum at any weight, so stages would only repeat it);
     otherwise the file's.
     """

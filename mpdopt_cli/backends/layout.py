@@ -39,13 +39,7 @@ def project_durations(z: np.ndarray, total: float, lo: np.ndarray, hi: np.ndarra
     knots = np.unique(np.concatenate([zr - hi, zr - lo]))
     sums = np.clip(zr[None, :] - knots[:, None], lo, hi).sum(axis=1)
     j = int(np.searchsorted(-sums, -total, side="left"))  # first knot with sum <= total
-    if j == 0:
-        tau = knots[0]
-    elif j >= len(knots):
-        tau = knots[-1]
-    else:
-        s0, s1 = sums[j - 1], sums[j]
-        tau = knots[j - 1] + (knots[j] - knots[j - 1]) * (s0 - total) / (s0 - s1)
+    tau = _bracketed_tau(knots, sums, j, total)
     shifted = zr - tau
     T_real = np.clip(shifted, lo, hi)
     # A duration that only touches its bound still moves with z (one-sided
@@ -58,6 +52,21 @@ def project_durations(z: np.ndarray, total: float, lo: np.ndarray, hi: np.ndarra
         tau = (z[free].sum() - (total - clamped)) / free.sum()
         T[free] = z[free] - tau
     return T, free
+
+
+def _bracketed_tau(knots, sums, j: int, total: float) -> float:
+    """τ where the piecewise-linear Σ clip(z - τ, lo, hi) meets ``total``.
+
+    ``sums`` are its values at the sorted ``knots`` (arrays or lists), ``j``
+    the first knot whose sum is at most ``total``: linear interpolation
+    inside the bracketing segment, the end knot outside them.
+    """
+    if j == 0:
+        return knots[0]
+    if j >= len(knots):
+        return knots[-1]
+    s0, s1 = sums[j - 1], sums[j]
+    return knots[j - 1] + (knots[j] - knots[j - 1]) * (s0 - total) / (s0 - s1)
 
 
 #: Up to this many durations the projection runs on Python floats: numpy's
@@ -74,13 +83,7 @@ def _project_few(z: np.ndarray, total: float, lo: np.ndarray, hi: np.ndarray):
     knots = sorted(set([a - b for a, b in zip(zs, his)] + [a - b for a, b in zip(zs, los)]))
     sums = [sum(min(max(a - t, l), h) for a, l, h in rows) for t in knots]
     j = next((i for i, v in enumerate(sums) if v <= total), len(knots))
-    if j == 0:
-        tau = knots[0]
-    elif j >= len(knots):
-        tau = knots[-1]
-    else:
-        s0, s1 = sums[j - 1], sums[j]
-        tau = knots[j - 1] + (knots[j] - knots[j - 1]) * (s0 - total) / (s0 - s1)
+    tau = _bracketed_tau(knots, sums, j, total)
     slack = 1e-12 * max(1.0, total)
     T, free = [], []
     for a, l, h in rows:
@@ -159,12 +162,16 @@ class Layout:
         self._last_projection = (key, (T, free))
         return T, free
 
-    def _durations(self, w: np.ndarray) -> np.ndarray:
-        T = self.durations0.astype(np.result_type(w, float))
+    def durations_of(self, z: np.ndarray) -> np.ndarray:
+        """All P durations (seconds) for the duration variables z (the free
+        durations themselves, or projected onto a fixed horizon)."""
+        T = self.durations0.astype(np.result_type(z, float))
         if self.free:
-            z = self._z(w)
             T[self.free] = z if self.horizon is None else self.project(z)[0]
         return T
+
+    def _durations(self, w: np.ndarray) -> np.ndarray:
+        return self.durations_of(self._z(w))
 
     def _steps_h(self, T: np.ndarray) -> np.ndarray:
         """The step h of every step of the horizon, shape (Σ N_i, 1)."""

@@ -45,6 +45,7 @@ from .numba_backend import residual_offsets, rk4_step
 from .riccati import sized_riccati
 from .stage_kernels import CONGRUENCE, REAL, REFERENCE
 
+
 def _horizon_source(model) -> str:
     """``stage_data`` and ``rollout`` over all phases (unrolled, like ``sweep``)."""
     P = len(model.phases)
@@ -53,11 +54,11 @@ def _horizon_source(model) -> str:
     # the real kernel and its complex-step reference, each over all phases backwards
     for name, phase_kernel in (("stage_data", "stage_data"), ("stage_data_real", "stage_real")):
         data += ["@njit(cache=True)",
-                 f"def {name}(X, U, p, T, offs, nth, A, B, H, gu, gx):",
+                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx):",
                  "    lam = np.zeros(X.shape[1])"]
         for i in range(P - 1, -1, -1):
             data += [f"    a, b = offs[{i}], offs[{i + 1}]",
-                     f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, nth, lam, "
+                     f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, lam, "
                      "A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b])"]
         data += ["    return lam", "", ""]
     roll = ["@njit(cache=True)",
@@ -194,7 +195,7 @@ class Stagewise:
         ndarray, shape (K, m)
             dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
-        self.module.stage_data_real(X, U, p, T, self.offs, self.nth, self.A, self.B, self.H,
+        self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H,
                                     self.gu, self.gx)
         return self.gu
 

@@ -19,7 +19,7 @@ active blocks ``ACT_HESS_{i}``, ``ACT_POINT_HESS_{i}``).
 
 REFERENCE = '''
 @njit(cache=True)
-def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
+def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
     # phase durations.  nth: 0, or P when the durations are states of the
     # recursion (directions and rows ordered x, T, u).  lam (n,): the adjoint
@@ -28,7 +28,7 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
     N = U.shape[0]
     n = {n}
     m = {m}
-    nth = {nth}  # the argument's value, as a literal: its branches fold
+    nth = {nth}  # a literal of the module: its branches fold
     na = n + nth
     eps = 1e-30
     cdt = np.complex128
@@ -122,7 +122,7 @@ def stage_data_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
 '''
 REAL = '''
 @njit(cache=True)
-def stage_real_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
+def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
     # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
     # Per step: the RK4 stages forward with their Jacobians, carried as
@@ -137,7 +137,7 @@ def stage_real_{i}(X, U, p, T, nth, lam, A, B, H, gu, gx):
     N = U.shape[0]
     n = {n}
     m = {m}
-    nth = {nth}  # the argument's value, as a literal: its branches fold
+    nth = {nth}  # a literal of the module: its branches fold
     na = n + nth
     nv = na + m
     nq = n + m + 1

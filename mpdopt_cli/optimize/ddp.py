@@ -98,11 +98,7 @@ class _Durations:
 
     def T(self, z) -> np.ndarray:
         """All P durations for duration variables z, seconds."""
-        if self.layout.horizon is None:  # z are the free durations themselves
-            T = self.layout.durations0.copy()
-            T[self.layout.free] = z
-            return T
-        return np.ascontiguousarray(self.layout._durations(self._full(z)), float)
+        return self.layout.durations_of(np.asarray(z, float))
 
     def penalty(self, z) -> tuple[float, np.ndarray]:
         """The consistency term (0 without a horizon) and its gradient in z."""

@@ -217,22 +217,33 @@ def adjoint_source(compiled: CompiledModel) -> str:
     (its zeros and common factors never computed) instead of a Jacobian
     times a vector.  Cached beside the model's source, under its key.
     """
-    name = f"vjp_{compiled.key}.json"
+    def build() -> dict:
+        model = compiled.symbolic
+        parts = []
+        for i, ph in enumerate(model.phases):
+            e, weights = _stage_weights(model, ph)
+            vu = sp.Matrix([sp.diff(e, s) for s in model.u]) if model.u else sp.zeros(0, 1)
+            outs = [Output("vx", sp.Matrix([sp.diff(e, s) for s in model.x])),
+                    Output("vu", vu), Output("vt", sp.diff(e, model.t))]
+            parts.append(generate(f"vjp_{i}", outs, model.x, model.u,
+                                  list(model.p) + weights, model.t, "numba"))
+        return {"numba": "\n\n".join(parts)}
+
+    return _cached_source(f"vjp_{compiled.key}.json", build, {"numba": str})["numba"]
+
+
+def _cached_source(name: str, build: Callable[[], dict], kinds: dict[str, type]) -> dict:
+    """The cached JSON document ``name``, or ``build()`` written there.
+
+    A cached document counts only with each key of ``kinds`` holding a value
+    of its type.
+    """
     cached = read_json(name)
-    if cached and isinstance(cached.get("numba"), str):
-        return cached["numba"]
-    model = compiled.symbolic
-    parts = []
-    for i, ph in enumerate(model.phases):
-        e, weights = _stage_weights(model, ph)
-        vu = sp.Matrix([sp.diff(e, s) for s in model.u]) if model.u else sp.zeros(0, 1)
-        outs = [Output("vx", sp.Matrix([sp.diff(e, s) for s in model.x])), Output("vu", vu),
-                Output("vt", sp.diff(e, model.t))]
-        parts.append(generate(f"vjp_{i}", outs, model.x, model.u, list(model.p) + weights,
-                              model.t, "numba"))
-    source = "\n\n".join(parts)
-    write_json(name, {"numba": source})
-    return source
+    if cached and all(isinstance(cached.get(k), t) for k, t in kinds.items()):
+        return cached
+    data = build()
+    write_json(name, data)
+    return data
 
 
 def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
@@ -273,19 +284,18 @@ def second_order_source(compiled: CompiledModel) -> tuple[str, dict[str, list[in
     active : dict of str to list of int
         Per function name, the indices into q = (x, u, t) of its block.
     """
-    name = f"hess_{compiled.key}.json"
-    cached = read_json(name)
-    if cached and isinstance(cached.get("numba"), str) and isinstance(cached.get("active"), dict):
-        return cached["numba"], cached["active"]
-    model = compiled.symbolic
-    parts, active = [], {}
-    for i, ph in enumerate(model.phases):
-        outs, weights = second_order_outputs(model, ph)
-        for fname, params in (("hess", list(model.p) + weights), ("point_hess", list(model.p))):
-            olist, act = outs[fname]
-            parts.append(generate(f"{fname}_{i}", olist, model.x, model.u, params, model.t,
-                                  "numba"))
-            active[f"{fname}_{i}"] = act
-    source = "\n\n".join(parts)
-    write_json(name, {"numba": source, "active": active})
-    return source, active
+    def build() -> dict:
+        model = compiled.symbolic
+        parts, active = [], {}
+        for i, ph in enumerate(model.phases):
+            outs, weights = second_order_outputs(model, ph)
+            for fname, params in (("hess", list(model.p) + weights),
+                                  ("point_hess", list(model.p))):
+                olist, act = outs[fname]
+                parts.append(generate(f"{fname}_{i}", olist, model.x, model.u, params,
+                                      model.t, "numba"))
+                active[f"{fname}_{i}"] = act
+        return {"numba": "\n\n".join(parts), "active": active}
+
+    data = _cached_source(f"hess_{compiled.key}.json", build, {"numba": str, "active": dict})
+    return data["numba"], data["active"]
