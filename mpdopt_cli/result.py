@@ -83,6 +83,9 @@ class Result:
         Control rates with smoothing on, else None.
     w : ndarray
         The optimiser's decision vector (controls or rates, then durations).
+    report_errors : list of str
+        Figures that could not be drawn when the results folder was written
+        (the data files are written regardless).
     """
 
     problem: str
@@ -116,6 +119,7 @@ class Result:
     failure: dict[str, Any] | None = None
     source: str | None = None
     problem_spec: Any = None
+    report_errors: list[str] = field(default_factory=list)
 
     @property
     def fun(self) -> float:
@@ -160,4 +164,5 @@ class Result:
             "parameters": dict(self.parameters),
             "failure": self.failure,
             "source": self.source,
+            **({"report_errors": list(self.report_errors)} if self.report_errors else {}),
         }

@@ -2,27 +2,62 @@
 
 from __future__ import annotations
 
+import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import typer
 
 from .. import api
 from ..console import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, Progress, err,
                        error_boundary, summary_table)
-from ..errors import ProblemError
+from ..errors import MpdoptError, ProblemError
 from ..report.animation import plan_animation
-from ..report.summary import write_summary
+from ..report.csv import TRAJECTORY_NAME, write_trajectory
+from ..report.folder import check_results_folder
+from ..report.summary import SUMMARY_NAME, write_summary
 from ..spec import load_problem
 
 
 def results_folder(problem, out: Path | None) -> Path:
-    """``--out``, else ``[output] dir``, else ``results/<name>``."""
+    """``--out``, else ``[output] dir``, else ``results/<name>``; checked before any work.
+
+    Raises
+    ------
+    ProblemError
+        The folder may not be written or replaced
+        (:func:`~mpdopt_cli.report.folder.check_results_folder`).
+    """
     if out is not None:
-        return Path(out)
+        return check_results_folder(out, key="--out")
     if problem.output.dir:
-        return Path(problem.output.dir)
-    return Path("results") / problem.name
+        return check_results_folder(problem.output.dir, file=problem.source, key="output.dir")
+    return check_results_folder(Path("results") / problem.name, key="results/<name>")
+
+
+def _read_init(init: Path):
+    """The warm start's results folder, with finite controls only."""
+    warm = api.read_results(init)
+    for what, values in (("controls", warm.u), ("control rates", warm.v)):
+        if values is not None and not np.isfinite(values).all():
+            raise ProblemError(f"{TRAJECTORY_NAME} holds non-finite {what}; a warm start "
+                               "needs finite values", file=init, path="--init")
+    return warm
+
+
+def _save_elsewhere(result, folder: Path, error: OSError) -> MpdoptError:
+    """The folder could not be written: keep the data in a temporary folder."""
+    reason = error.strerror or str(error)
+    try:
+        spare = Path(tempfile.mkdtemp(prefix=f"mpdopt-{result.problem}-"))
+        write_trajectory(result, spare / TRAJECTORY_NAME)
+        write_summary(result, spare / SUMMARY_NAME)
+    except OSError:
+        return MpdoptError(f"{folder}: the results could not be written ({reason}), "
+                           "nor saved in a temporary folder")
+    return MpdoptError(f"{folder}: the results folder could not be written ({reason}); "
+                       f"{SUMMARY_NAME} and {TRAJECTORY_NAME} were saved in {spare}")
 
 
 def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | None = None,
@@ -37,7 +72,7 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
                                               "--method")
     load_s = time.perf_counter() - t0
     folder = results_folder(problem, out)
-    warm = api.read_results(init) if init is not None else None
+    warm = _read_init(init) if init is not None else None
     progress = Progress(enabled=not quiet)
     progress.note(f"compiling {problem.name} ...")
     prep = api.prepare(problem, backend=backend)
@@ -52,14 +87,13 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
         result = api.solve(prep, max_iter=max_iter, init=warm, callback=progress,
                            timings={"load_s": load_s, "compile_s": prep.compile_s})
     interrupted = result.status == 3 and "interrupt" in result.message
-    t_write = time.perf_counter()
-    api.write_results(result, folder, figures=figures)
-    result.timings["write_s"] = time.perf_counter() - t_write
-    result.wall_time_s = time.perf_counter() - t0
-    # The summary gets the final timings (written after the folder itself).
-    write_summary(result, folder / "summary.json")
+    try:
+        api.write_results(result, folder, figures=figures, started=t0,
+                          on_warning=lambda text: progress.note(f"warning: {text}"))
+    except OSError as error:
+        raise _save_elsewhere(result, folder, error) from error
     if as_json:
-        print((folder / "summary.json").read_text(), end="")
+        print((folder / SUMMARY_NAME).read_text(), end="")
     elif not quiet:
         err.print(summary_table(result, folder))
     if interrupted:

@@ -124,9 +124,14 @@ def read_trajectory(path: Path, state_names: list[str],
         The file cannot be read.
     """
     with path.open(newline="", encoding="utf-8") as fh:
-        rows = list(csv.reader(fh))
+        try:
+            rows = list(csv.reader(fh))
+        except csv.Error as err:  # a cell over the csv module's field limit, a NUL byte
+            raise ValueError(f"cannot be read as CSV: {err}") from err
     if not rows:
         raise ValueError("is empty (expected a header line)")
+    if len(rows) < 2:
+        raise ValueError("has a header and no rows")
     head = rows[0]
     plain = header(state_names, control_names, False)
     with_rates = header(state_names, control_names, True)

@@ -1,20 +1,33 @@
-"""The results folder as a whole: write it, read it back, redraw it.
+"""The results folder as a whole: check where it goes, write it, read it back, redraw it.
 
 A folder is written into a temporary sibling and renamed into place, so a
 reader (or a crash half-way) never sees a folder with some files missing,
 and an old folder of the same name is replaced only once the new one is
-complete.
+complete.  Only a folder that mpdopt itself wrote is ever replaced: a
+target that holds anything else, or that is (or contains) the working
+folder or the home folder, is refused before any work (see
+:func:`check_results_folder`).
+
+What a solve produced is never lost to the reporters: ``trajectory.csv``
+and ``summary.json`` are written first and last; a figure or the animation
+that cannot be drawn is reported in ``summary.json`` (``report_errors``)
+and does not stop the write.  Ctrl-C and SIGTERM during the write are held
+until the folder is in place.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
+import signal
+import threading
 import time
 import uuid
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -26,6 +39,22 @@ from mpdopt_cli.report.summary import SUMMARY_NAME, read_summary, write_summary
 from mpdopt_cli.result import PhaseResult, Result
 
 COMPARISON_NAME = "comparison"
+
+#: Every name mpdopt writes into a results folder.  A folder holding only
+#: these (and ``summary.json`` among them) is mpdopt's own and may be
+#: replaced; anything else in it means the folder is the user's.
+RESULT_FILES = frozenset({
+    SUMMARY_NAME, TRAJECTORY_NAME, ANIMATION_NAME, "cost.png", "states.png",
+    "controls.png", "constraints.png", "closed_loop.csv", "closed_loop_states.png",
+    "closed_loop_controls.png", "solve_times.png", "runs.csv", "runs.png"})
+
+#: Temporary siblings: ``.NAME.tmp-PID-HEX`` (being written) and
+#: ``.NAME.old-PID-HEX`` (the folder being replaced).
+_SIBLING = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?:(?P<pid>\d+)-)?[0-9a-f]{8}$")
+#: A sibling without a process id (older versions) is stale after this long.
+_STALE_S = 600.0
+
+ReportWarning = Callable[[str], None]
 
 
 def _animation_table(result: Result) -> Any:
@@ -44,12 +73,138 @@ def _animation_table(result: Result) -> Any:
     return table
 
 
+def _is_results_folder(folder: Path) -> tuple[bool, list[str]]:
+    """Whether ``folder`` holds only what mpdopt writes; the foreign names."""
+    names = [p.name for p in folder.iterdir()]
+    foreign = sorted(n for n in names if n not in RESULT_FILES)
+    return (SUMMARY_NAME in names and not foreign), foreign
+
+
+def _protected(folder: Path) -> str | None:
+    """Why ``folder`` must never be replaced (None when it may be)."""
+    resolved = folder.resolve()
+    cwd = Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        return "is the working folder or contains it"
+    home = Path.home()
+    try:
+        home = home.resolve()
+    except OSError:  # pragma: no cover - an unreadable home
+        pass
+    if resolved == home or resolved in home.parents:
+        return "is the home folder or contains it"
+    if resolved.parent == resolved:
+        return "is the root of the file system"
+    return None
+
+
+def check_results_folder(folder: str | Path, *, file: str | Path | None = None,
+                         key: str = "--out") -> Path:
+    """Check, before any work, that a results folder may be written at ``folder``.
+
+    Allowed: a new folder whose nearest existing ancestor is a writable
+    folder, an empty folder, or a folder that mpdopt wrote (only the names of
+    :data:`RESULT_FILES`, ``summary.json`` among them), which is replaced.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The results folder asked for.
+    file : str or Path, optional
+        The problem file that named it (for the message), when it came from
+        ``[output] dir``.
+    key : str
+        The option or key path that named it, e.g. ``"--out"`` or
+        ``"output.dir"``.
+
+    Returns
+    -------
+    Path
+        ``folder`` as a Path.
+
+    Raises
+    ------
+    ProblemError
+        The folder is the working or home folder or one of their ancestors,
+        the file system's root, a file, a symbolic link, a folder holding
+        files mpdopt did not write, or cannot be created.
+    """
+    folder = Path(folder)
+    where = dict(file=file, path=key) if file is not None else dict(path=key)
+    if str(folder).strip() == "":
+        raise ProblemError("is empty; name a results folder", **where)
+    why = _protected(folder)
+    if why:
+        raise ProblemError(f"'{folder}' {why}; a results folder replaces what is there, "
+                           "so name a folder of its own (e.g. results/<name>)", **where)
+    if folder.is_symlink():
+        raise ProblemError(f"'{folder}' is a symbolic link; name the folder itself", **where)
+    if folder.exists():
+        if not folder.is_dir():
+            raise ProblemError(f"'{folder}' exists and is not a folder; choose another "
+                               "results folder", **where)
+        try:
+            ours, foreign = _is_results_folder(folder)
+        except OSError as err:
+            raise ProblemError(f"'{folder}' cannot be read: {err.strerror}", **where) from err
+        if foreign or (not ours and any(folder.iterdir())):
+            shown = ", ".join(repr(n) for n in foreign[:3]) + (" ..." if len(foreign) > 3 else "")
+            raise ProblemError(
+                f"'{folder}' is not an mpdopt results folder (it holds {shown}); only a "
+                "folder that mpdopt wrote is replaced", hint="choose another results "
+                "folder, or empty this one yourself", **where)
+    parent = folder.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ProblemError(f"'{folder}' cannot be created: '{parent}' is a file", **where)
+    if not os.access(parent, os.W_OK | os.X_OK) or (
+            folder.exists() and not os.access(folder.absolute().parent, os.W_OK | os.X_OK)):
+        raise ProblemError(f"'{folder}' cannot be written: no permission to write in "
+                           f"'{parent if not folder.exists() else folder.absolute().parent}'",
+                           **where)
+    return folder
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def _clean_stale_siblings(folder: Path) -> None:
+    """Remove temporary siblings of ``folder`` that a killed write left behind."""
+    parent = folder.parent
+    try:
+        entries = list(parent.iterdir())
+    except OSError:
+        return
+    now = time.time()
+    for entry in entries:
+        match = _SIBLING.match(entry.name)
+        if not match or match["name"] != folder.name:
+            continue
+        pid = match["pid"]
+        try:
+            stale = (not _alive(int(pid))) if pid else now - entry.stat().st_mtime > _STALE_S
+        except OSError:
+            continue
+        if stale:
+            shutil.rmtree(entry, ignore_errors=True)
+
+
 def _swap_into_place(tmp: Path, folder: Path) -> None:
     """Rename ``tmp`` to ``folder``, replacing an existing folder of that name."""
     if not folder.exists():
         os.replace(tmp, folder)
         return
-    old = folder.with_name(f".{folder.name}.old-{uuid.uuid4().hex[:8]}")
+    old = folder.with_name(f".{folder.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     os.replace(folder, old)
     try:
         os.replace(tmp, folder)
@@ -59,24 +214,81 @@ def _swap_into_place(tmp: Path, folder: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+@contextmanager
+def held_signals() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM until the block ends, then act on them.
+
+    A Ctrl-C during the block raises :class:`KeyboardInterrupt` once the
+    block is done; a SIGTERM is delivered again with its earlier handler.
+    Outside the main thread (signals cannot be handled there) the block runs
+    as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+        caught.append(signum)
+
+    wanted = [s for s in (signal.SIGINT, getattr(signal, "SIGTERM", None)) if s is not None]
+    before = {}
+    try:
+        for s in wanted:
+            before[s] = signal.signal(s, hold)
+    except (ValueError, OSError):  # pragma: no cover - no signal support here
+        pass
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+    if signal.SIGINT in caught:
+        raise KeyboardInterrupt
+    if caught:
+        os.kill(os.getpid(), caught[0])
+
+
+def _draw(what: str, draw: Callable[[], Any], errors: list[str],
+          on_warning: ReportWarning | None) -> None:
+    """Draw one figure; a failure is recorded, not raised (the data matter more)."""
+    try:
+        draw()
+    except (KeyboardInterrupt, SystemExit, MemoryError, ProblemError):
+        raise  # a wrong animation table is bad input: nothing is written
+    except Exception as exc:  # noqa: BLE001 - any failure of a figure is reported
+        text = f"{what} could not be drawn: {type(exc).__name__}: {exc}"
+        errors.append(text[:500])
+        if on_warning is not None:
+            on_warning(errors[-1])
+
+
 def write_results(result: Result, folder: str | Path, *, figures: bool = True,
-                  animation: bool = True) -> Path:
+                  animation: bool = True, started: float | None = None,
+                  on_warning: ReportWarning | None = None) -> Path:
     """Write the results folder of section 3 of the contract.
 
-    Writes ``summary.json``, ``trajectory.csv``, ``cost.png``, ``states.png``,
-    ``controls.png`` and, when the problem has an ``[output.animation]``
-    table, ``animation.gif``.
+    Writes ``trajectory.csv``, ``cost.png``, ``states.png``, ``controls.png``,
+    ``animation.gif`` when the problem has an ``[output.animation]`` table,
+    and last ``summary.json``, with its timings final.
 
     Parameters
     ----------
     result : Result
-        The solve's outcome.
+        The solve's outcome.  Its ``timings["write_s"]`` (and, with
+        ``started``, ``wall_time_s``) are set here.
     folder : str or Path
-        The folder to write; an existing one of the same name is replaced.
+        The folder to write.  An existing folder is replaced only when mpdopt
+        wrote it (:func:`check_results_folder`).
     figures : bool
         Draw the three PNG figures.
     animation : bool
         Draw ``animation.gif`` when the problem asks for it.
+    started : float, optional
+        ``time.perf_counter()`` when the whole command started: sets
+        ``result.wall_time_s`` just before ``summary.json`` is written.
+    on_warning : callable, optional
+        Called with a message for each figure that could not be drawn.
 
     Returns
     -------
@@ -86,30 +298,45 @@ def write_results(result: Result, folder: str | Path, *, figures: bool = True,
     Raises
     ------
     ProblemError
-        ``folder`` exists and is not a folder, or the animation table is
-        wrong (nothing is written then).
+        ``folder`` may not be written (:func:`check_results_folder`), or the
+        animation table is wrong (nothing is written then).
+    OSError
+        Writing failed (a full disk, say); the old folder, if any, is kept.
     """
     start = time.perf_counter()
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise ProblemError("exists and is not a folder; choose another `--out`",
-                           file=folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
-    tmp.mkdir()
-    try:
-        write_trajectory(result, tmp / TRAJECTORY_NAME)
-        if figures:
-            draw_figures([(None, result)], tmp)
-        table = _animation_table(result) if animation else None
-        if table is not None:
-            render_animation(result, table, tmp / ANIMATION_NAME)
-        write_summary(result, tmp / SUMMARY_NAME, write_s=time.perf_counter() - start)
-        _swap_into_place(tmp, folder)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+    folder = check_results_folder(folder)
+    with held_signals():
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        _clean_stale_siblings(folder)
+        tmp = folder.with_name(f".{folder.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+        tmp.mkdir()
+        try:
+            write_trajectory(result, tmp / TRAJECTORY_NAME)
+            errors: list[str] = []
+            if figures:
+                _draw("the figures", lambda: draw_figures([(None, result)], tmp), errors,
+                      on_warning)
+            table = _animation_table(result) if animation else None
+            if table is not None:
+                _draw(ANIMATION_NAME, lambda: render_animation(result, table,
+                                                               tmp / ANIMATION_NAME),
+                      errors, on_warning)
+            result.report_errors = errors
+            result.timings["write_s"] = time.perf_counter() - start
+            if started is not None:
+                result.wall_time_s = time.perf_counter() - started
+            write_summary(result, tmp / SUMMARY_NAME)
+            _swap_into_place(tmp, folder)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
     return folder
+
+
+def show_json(value: Any, limit: int = 60) -> str:
+    """A short, printable rendering of a JSON value for a message."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def _number(value: Any) -> float:
@@ -119,7 +346,11 @@ def _number(value: Any) -> float:
 
 def _phases(data: dict[str, Any], folder: Path) -> list[PhaseResult]:
     phases = []
-    for i, p in enumerate(data.get("phases") or []):
+    listed = data.get("phases") or []
+    if not isinstance(listed, list):
+        raise ProblemError(f"{SUMMARY_NAME}: `phases` must be a list, not {show_json(listed)}",
+                           file=folder, path="phases")
+    for i, p in enumerate(listed):
         try:
             phases.append(PhaseResult(
                 name=str(p["name"]), t_start=_number(p["t_start"]),
@@ -174,6 +405,10 @@ def read_results(folder: str | Path) -> Result:
     if not folder.is_dir():
         raise ProblemError("is not a results folder (it does not exist or is a file)",
                            file=folder)
+    for name in (SUMMARY_NAME, TRAJECTORY_NAME):
+        path = folder / name
+        if path.exists() and not path.is_file():
+            raise ProblemError(f"{name} is not a regular file", file=folder)
     try:
         data = read_summary(folder / SUMMARY_NAME)
     except FileNotFoundError as err:
@@ -184,8 +419,14 @@ def read_results(folder: str | Path) -> Result:
     for key in ("problem", "states", "controls", "phases"):
         if key not in data:
             raise ProblemError(f"{SUMMARY_NAME} has no `{key}`", file=folder, path=key)
-    states = [str(s) for s in data["states"]]
-    controls = [str(c) for c in data["controls"]]
+    names = {}
+    for key in ("states", "controls"):
+        value = data[key]
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ProblemError(f"{SUMMARY_NAME}: `{key}` must be a list of names, not "
+                               f"{show_json(value)}", file=folder, path=key)
+        names[key] = value
+    states, controls = names["states"], names["controls"]
     phases = _phases(data, folder)
     try:
         traj = read_trajectory(folder / TRAJECTORY_NAME, states, controls)

@@ -99,7 +99,10 @@ def read_summary(path: Path) -> dict[str, Any]:
     OSError
         The file cannot be read.
     """
-    data = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except RecursionError as err:  # a document nested thousands deep
+        raise ValueError("is nested too deeply to be a summary") from err
     if not isinstance(data, dict):
         raise ValueError("is not a JSON object")
     return data

@@ -262,10 +262,30 @@ AnimationSetting = Annotated[
 class Output(_Table):
     """Where the results go and what is drawn."""
 
-    dir: str | None = Field(None, min_length=1, strict=True, description=(
-        "Results folder; default results/<name>. `--out` on the command line wins."))
+    dir: str | None = Field(None, min_length=1, max_length=255, strict=True, description=(
+        "Results folder, a relative path below the working folder (no `..`, not "
+        "absolute); default results/<name>. `--out` on the command line wins."))
     animation: AnimationSetting = Field(False, description=(
         "false, or a table of points and segments drawn into animation.gif."))
+
+    @field_validator("dir")
+    @classmethod
+    def _below_working_folder(cls, value: str | None) -> str | None:
+        # A file may come from anyone: it names a folder below the working
+        # folder only, never one elsewhere (`--out` is the user's own choice).
+        if value is None:
+            return value
+        if any(ord(c) < 32 or ord(c) == 127 for c in value):
+            raise ValueError("must not contain control characters")
+        parts = value.replace("\\", "/").split("/")
+        if value.startswith(("/", "\\", "~")) or (len(value) > 1 and value[1] == ":"):
+            raise ValueError("must be a relative path below the working folder "
+                             f"(got {value!r}); use `--out` for a folder elsewhere")
+        if ".." in parts:
+            raise ValueError(f"must not leave the working folder with '..' (got {value!r})")
+        if all(part in ("", ".") for part in parts):
+            raise ValueError(f"must name a folder below the working folder (got {value!r})")
+        return value
 
 
 class Problem(_Table):

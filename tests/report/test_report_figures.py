@@ -46,15 +46,23 @@ def test_figures_false_writes_data_only(tmp_path):
     assert sorted(p.name for p in folder.iterdir()) == ["summary.json", "trajectory.csv"]
 
 
-def test_existing_folder_is_replaced_whole(tmp_path):
-    target = tmp_path / "out"
-    target.mkdir()
-    (target / "stale.txt").write_text("from an older run")
+def test_existing_results_folder_is_replaced_whole(tmp_path):
+    target = write_results(make_result(), tmp_path / "out")
+    assert (target / "states.png").exists()
     write_results(make_result(), target, figures=False)
-    assert not (target / "stale.txt").exists()
+    assert not (target / "states.png").exists()  # a figure of the older run is gone
     assert (target / "summary.json").exists()
     # Nothing temporary is left beside it.
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_a_folder_with_files_mpdopt_did_not_write_is_refused(tmp_path):
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "stale.txt").write_text("the user's")
+    with pytest.raises(ProblemError, match="not an mpdopt results folder"):
+        write_results(make_result(), target, figures=False)
+    assert [p.name for p in target.iterdir()] == ["stale.txt"]
 
 
 def test_a_failed_write_keeps_the_old_folder(tmp_path):
