@@ -83,6 +83,19 @@ class _Printer(NumPyPrinter):
             return "(" + "*".join([base] * int(expr.exp)) + ")"
         return super()._print_Pow(expr, rational=rational)
 
+    # abs and sign of a real argument (symbolic/functions.py), written so that
+    # a complex step goes through them analytically in both dialects:
+    # sign(re z) is constant in the imaginary direction, and |x| = sign(x) x
+    # carries iε sign(x) d where numpy's abs would return the modulus.
+    # ``.real`` is an attribute of numpy arrays, Python and numba scalars alike.
+
+    def _print_RealSign(self, expr):
+        return f"numpy.sign(({self._print(expr.args[0])}).real)"
+
+    def _print_RealAbs(self, expr):
+        arg = self._print(expr.args[0])
+        return f"(numpy.sign(({arg}).real)*({arg}))"
+
 
 def as_expr(value) -> sp.Expr:
     """A sympy object (or a number) as a sympy expression; never a string.
