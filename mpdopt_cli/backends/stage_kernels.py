@@ -18,7 +18,7 @@ active blocks ``ACT_HESS_{i}``, ``ACT_POINT_HESS_{i}``).
 """
 
 REFERENCE = '''
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
     # phase durations.  nth: 0, or P when the durations are states of the
@@ -121,7 +121,7 @@ def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx):
             lam[j] = lam_new[j]
 '''
 REAL = '''
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
     # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
@@ -327,7 +327,7 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
 '''
 
 CONGRUENCE = '''
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _congruence_{name}(Hs, D, HD, out):
     # The upper triangle of out (nv, nv) += D_aᵀ Hs D_a, where Hs (na, na) is
     # {name}'s Hessian on its active block, act (na,) the block's rows of
