@@ -114,11 +114,12 @@ def _two_loop(S: np.ndarray, Y: np.ndarray, rho: np.ndarray, q: np.ndarray) -> n
 
 
 try:  # numba is a dependency; without it the Python loop does the same work
-    from numba import njit as _njit
+    # mpdopt's njit: its cache folder can never stop the import
+    from ..backends._numba_env import njit as _njit
 except ImportError:  # pragma: no cover
     _two_loop_compiled = None
 else:
-    _two_loop_compiled = _njit(cache=True)(_two_loop)
+    _two_loop_compiled = _njit(cache=True, error_model="numpy")(_two_loop)
 
 
 def _curvature(s: np.ndarray, y: np.ndarray) -> float | None:
