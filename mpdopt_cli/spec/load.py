@@ -7,7 +7,9 @@ file and the key path; pydantic's ``ValidationError`` never leaves this module.
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,6 +24,16 @@ from .models import Problem, did_you_mean
 from .overrides import apply_overrides
 
 SUFFIXES = (".toml", ".yaml", ".yml")
+
+#: Largest problem file read, in bytes (the examples are under 10 kB).
+MAX_FILE_BYTES = 1_000_000
+#: Deepest nesting of tables and lists in a problem file (the format itself
+#: needs 5: ``phases[0].descriptor.mass_matrix[i][j]``).
+MAX_NESTING = 32
+#: Most values a YAML file may stand for once its aliases are expanded: an
+#: alias is a reference, so a few kB of ``&a [*b, *b, ...]`` can stand for
+#: billions of values that validation would walk one by one.
+MAX_YAML_NODES = 100_000
 
 
 def load_problem(path: str | Path, overrides: Sequence[str] = ()) -> Problem:
@@ -46,7 +58,34 @@ def load_problem(path: str | Path, overrides: Sequence[str] = ()) -> Problem:
         error (with its line), a bad override or any invalid key.
     """
     path = Path(path)
-    return problem_from_dict(apply_overrides(read_file(path), overrides), file=path)
+    data = apply_overrides(read_file(path), overrides)
+    try:
+        problem = problem_from_dict(data, file=path)
+    except ProblemError as exc:
+        raise attribute_override(exc, overrides) from None
+    problem.overrides = list(overrides)
+    return problem
+
+
+def attribute_override(exc: ProblemError, overrides: Sequence[str]) -> ProblemError:
+    """Name ``--set KEY=VALUE`` instead of the file when the error is at or below KEY.
+
+    The value at fault was written on the command line, not in the file; the
+    last override of a key is the one in effect.
+    """
+    from .overrides import parse_key
+    if not exc.path:
+        return exc
+    for item in reversed(list(overrides)):
+        key = item.partition("=")[0].strip()
+        try:
+            written = format_path(parse_key(key))
+        except ProblemError:
+            continue
+        if exc.path == written or exc.path.startswith((written + ".", written + "[")):
+            return ProblemError(exc.message, file=f"--set {item.strip()}", path=exc.path,
+                                hint=exc.hint)
+    return exc
 
 
 def read_file(path: str | Path) -> dict[str, Any]:
@@ -57,7 +96,8 @@ def read_file(path: str | Path) -> dict[str, Any]:
         raise ProblemError(f"unknown file type '{suffix or path.name}'; a problem file "
                            "ends in .toml, .yaml or .yml", file=path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        raw = _read_bounded(path)
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         raise ProblemError("no such file", file=path) from None
     except UnicodeDecodeError as exc:
@@ -65,22 +105,84 @@ def read_file(path: str | Path) -> dict[str, Any]:
                            file=path) from None
     except OSError as exc:
         raise ProblemError(f"cannot read the file: {exc.strerror or exc}", file=path) from None
-    if suffix == ".toml":
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            # The message already ends in "(at line L, column C)".
-            raise ProblemError(f"TOML syntax error: {exc}", file=path) from None
-    else:
-        try:
-            data = yaml.load(text, Loader=_YamlLoader)  # noqa: S506 - a SafeLoader
-        except yaml.YAMLError as exc:
-            raise ProblemError(_yaml_message(exc), file=path) from None
+    # Editors on Windows start UTF-8 files with a byte-order mark; it is not content.
+    text = text.removeprefix("\ufeff")
+    too_deep = (f"the file is nested too deeply (tables and lists at most {MAX_NESTING} "
+                "levels deep)")
+    try:
+        if suffix == ".toml":
+            try:
+                data = tomllib.loads(text)
+            except tomllib.TOMLDecodeError as exc:
+                # The message already ends in "(at line L, column C)".
+                raise ProblemError(f"TOML syntax error: {exc}", file=path) from None
+        else:
+            try:
+                data = yaml.load(text, Loader=_YamlLoader)  # noqa: S506 - a SafeLoader
+            except yaml.YAMLError as exc:
+                raise ProblemError(_yaml_message(exc), file=path) from None
+    except RecursionError:
+        # Both parsers recurse once per level; far below this depth the
+        # nesting check below gives the message instead.
+        raise ProblemError(too_deep, file=path) from None
+    if _nesting(data) > MAX_NESTING:
+        raise ProblemError(too_deep, file=path)
     if not isinstance(data, dict):
         raise ProblemError("the file must hold a table of keys (name, states, controls, "
                            f"initial, phases, ...) at the top level, got {show_value(data)}",
                            file=path)
     return data
+
+
+def _read_bounded(path: Path) -> bytes:
+    """The file's bytes; only a regular file of at most MAX_FILE_BYTES.
+
+    A device (a link to ``/dev/zero``), a pipe or a folder would never end or
+    never answer, so the kind is checked before the file is opened for reading
+    (``O_NONBLOCK``: opening a pipe with no writer does not wait) and the read
+    stops one byte past the limit whatever the size the file claims.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        info = os.fstat(fd)
+        if stat.S_ISDIR(info.st_mode):
+            raise IsADirectoryError(21, "it is a folder, not a file")
+        if not stat.S_ISREG(info.st_mode):
+            raise OSError(0, "not a regular file (a device, a pipe or a socket)")
+        if info.st_size > MAX_FILE_BYTES:
+            raise OSError(0, f"the file has {info.st_size} bytes; a problem file has at "
+                             f"most {MAX_FILE_BYTES}")
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:
+            chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > MAX_FILE_BYTES:
+            raise OSError(0, f"the file has more than {MAX_FILE_BYTES} bytes, the most "
+                             "a problem file may have")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def _nesting(data: Any) -> int:
+    """Depth of nested tables and lists (a scalar is 0), walked without recursion."""
+    deepest, stack = 0, [(data, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict):
+            children = node.values()
+        elif isinstance(node, list):
+            children = node
+        else:
+            continue
+        deepest = max(deepest, depth)
+        if deepest > MAX_NESTING:
+            return deepest
+        stack.extend((child, depth + 1) for child in children)
+    return deepest
 
 
 def problem_from_dict(data: Any, *, file: str | Path | None = None) -> Problem:
@@ -254,8 +356,34 @@ def find_model(annotation: Any) -> type[BaseModel] | None:
 
 # --- YAML -------------------------------------------------------------------------
 
+class _YamlLimit(yaml.MarkedYAMLError):
+    """A YAML document that is well-formed but beyond what a problem file may cost."""
+
+
 class _YamlLoader(yaml.SafeLoader):
-    """SafeLoader that reads ``1e-3`` as a number (YAML 1.2) and refuses duplicate keys."""
+    """SafeLoader that reads ``1e-3`` as a number (YAML 1.2), refuses duplicate keys
+    and refuses a document whose aliases expand to more than MAX_YAML_NODES values."""
+
+    _depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        # Refused as soon as the parser gets there: the scanner's cost grows
+        # with the square of the depth, so a 3,000-deep file took seconds.
+        self._depth += 1
+        try:
+            if self._depth > MAX_NESTING + 1:
+                raise _YamlLimit(
+                    None, None, f"the file is nested too deeply (tables and lists at most "
+                    f"{MAX_NESTING} levels deep)", self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def compose_document(self) -> yaml.Node | None:
+        node = super().compose_document()
+        if node is not None:
+            _expanded_size(node)
+        return node
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
         seen: set[Any] = set()
@@ -279,9 +407,57 @@ _YamlLoader.add_implicit_resolver(
     list("-+0123456789"))
 
 
+def _expanded_size(root: yaml.Node) -> int:
+    """Number of values the node graph stands for, each alias expanded.
+
+    An alias is the very node object of its anchor, so the size of each node
+    is counted once (memoised) and the walk costs the size of the file, not
+    of its expansion.  A node that contains itself (``&a [*a]``) is refused.
+    """
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if isinstance(node, yaml.SequenceNode):
+            children = node.value
+        elif isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        else:
+            sizes[key] = 1
+            continue
+        if done:
+            open_nodes.discard(key)
+            sizes[key] = 1 + sum(sizes[id(c)] for c in children)
+            if sizes[key] > MAX_YAML_NODES:
+                raise _YamlLimit(
+                    None, None, f"the aliases of this document expand to more than "
+                    f"{MAX_YAML_NODES} values", node.start_mark)
+            continue
+        if key in sizes:
+            continue
+        if key in open_nodes:
+            raise _YamlLimit(
+                None, None, "an alias refers to a table or list that contains it",
+                node.start_mark)
+        open_nodes.add(key)
+        stack.append((node, True))
+        for child in children:
+            if id(child) in open_nodes:
+                raise _YamlLimit(
+                    None, None, "an alias refers to a table or list that contains it",
+                    child.start_mark)
+            if id(child) not in sizes:
+                stack.append((child, False))
+    return sizes[id(root)]
+
+
 def _yaml_message(exc: yaml.YAMLError) -> str:
     mark = getattr(exc, "problem_mark", None)
     problem = getattr(exc, "problem", None) or str(exc)
+    if isinstance(exc, _YamlLimit):
+        return f"{problem} (at line {mark.line + 1}, column {mark.column + 1})"
     if mark is not None:
         return f"YAML syntax error at line {mark.line + 1}, column {mark.column + 1}: {problem}"
     return f"YAML syntax error: {problem}"

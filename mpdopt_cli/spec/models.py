@@ -63,6 +63,25 @@ ExtendedReal = Annotated[float, Strict()]
 Int = Annotated[int, Strict()]
 Identifier = Annotated[str, Strict()]
 
+# --- What a file may ask for ------------------------------------------------------
+# Each limit keeps a value inside what the later code can hold or afford; the
+# README's key table states them.  Step counts and iteration limits become
+# 64-bit integers in compiled code and sizes of arrays, far above these.
+
+#: Longest phase name, in characters (it labels figures, tables and files).
+MAX_NAME_LENGTH = 64
+#: Most RK4 steps of one phase (the memory limit below binds first beyond n = 1).
+MAX_STEPS = 10_000_000
+#: Largest iteration limit.
+MAX_ITER = 1_000_000_000
+#: Largest L-BFGS memory (pairs of vectors of the decision's size).
+MAX_MEMORY = 1000
+#: Most frames per second of the animation, and most frames in all.
+MAX_FPS = 100
+MAX_FRAMES = 10_000
+#: Memory the arrays of one solve may take, in bytes (see trajectory_bytes).
+MAX_TRAJECTORY_BYTES = 2 * 1024**3
+
 
 class _Table(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -120,12 +139,15 @@ class PointConstraint(_Table):
 class Phase(_Table):
     """One phase of the horizon, in time order."""
 
-    name: str | None = Field(None, min_length=1, strict=True, description=(
-        'Name of the phase; default "phase1", "phase2", ... by position.'))
+    name: str | None = Field(None, min_length=1, max_length=MAX_NAME_LENGTH, strict=True,
+                             description=(
+        'Name of the phase; default "phase1", "phase2", ... by position; at most '
+        f'{MAX_NAME_LENGTH} characters.'))
     duration: float = Field(gt=0, allow_inf_nan=False, strict=True, description=(
         "Length of the phase, seconds (> 0); the initial guess when optimised."))
-    steps: int = Field(ge=1, strict=True, description=(
-        "RK4 steps in the phase (integer >= 1); the step is duration/steps."))
+    steps: int = Field(ge=1, le=MAX_STEPS, strict=True, description=(
+        f"RK4 steps in the phase (integer, 1 to {MAX_STEPS:,}); the step is duration/steps. "
+        "All phases' steps together must also fit the memory limit (see the README)."))
     dynamics: dict[str, Expr] | None = Field(None, description=(
         "Explicit dynamics dx/dt = f(x, u, t): one expression per state, by name. "
         "Exactly one of dynamics and descriptor."))
@@ -172,13 +194,14 @@ class Solver(_Table):
         'else "lbfgs".'))
     line_search: Literal["wolfe", "armijo", "brent"] = Field("wolfe", description=(
         'Line search: "wolfe" (strong Wolfe), "armijo" (backtracking) or "brent" (exact).'))
-    max_iter: int = Field(1000, ge=0, strict=True, description="Iteration limit.")
+    max_iter: int = Field(1000, ge=0, le=MAX_ITER, strict=True, description=(
+        f"Iteration limit (0 to {MAX_ITER:,})."))
     tol: float = Field(1e-10, ge=0, allow_inf_nan=False, strict=True, description=(
         "Stop when J_k - J_{k+1} < tol (the source paper's test); 0 turns it off and leaves the decision to gtol."))
     gtol: float = Field(1e-8, ge=0, allow_inf_nan=False, strict=True, description=(
         "Stop when the gradient's infinity norm < gtol."))
-    memory: int = Field(30, ge=1, strict=True, description=(
-        "L-BFGS memory: the number of correction pairs kept."))
+    memory: int = Field(30, ge=1, le=MAX_MEMORY, strict=True, description=(
+        f"L-BFGS memory: the number of correction pairs kept (1 to {MAX_MEMORY:,})."))
     backend: Literal["auto", "numpy", "numba"] = Field("auto", description=(
         'Backend of the forward sweep and the adjoint: "numpy" (reference), '
         '"numba" (compiled) or "auto".'))
@@ -219,7 +242,9 @@ class Animation(_Table):
         "[xmin, xmax] of the view; default: fitted to the motion."))
     ylim: tuple[Real, Real] | None = Field(None, description=(
         "[ymin, ymax] of the view; default: fitted to the motion."))
-    fps: int = Field(20, ge=1, strict=True, description="Frames per second of animation.gif.")
+    fps: int = Field(20, ge=1, le=MAX_FPS, strict=True, description=(
+        f"Frames per second of animation.gif (1 to {MAX_FPS}; at most {MAX_FRAMES:,} "
+        "frames in all)."))
     time_label: bool = Field(True, strict=True, description="Write the time on every frame.")
     ground: Real | None = Field(None, description="y of a ground line to draw; default none.")
 
@@ -318,6 +343,16 @@ class Problem(_Table):
             "inf / -inf for none (.inf / -.inf in YAML)."))
 
     _source: str | None = PrivateAttr(None)
+    _overrides: list[str] = PrivateAttr(default_factory=list)
+
+    @property
+    def overrides(self) -> list[str]:
+        """The ``--set KEY=VALUE`` strings applied to the file, in order."""
+        return self._overrides
+
+    @overrides.setter
+    def overrides(self, value: list[str]) -> None:
+        self._overrides = list(value)
 
     @property
     def source(self) -> str | None:
@@ -417,6 +452,7 @@ def check_problem(problem: Problem) -> None:
         if math.isnan(low) or math.isnan(high) or not low <= high:
             raise ProblemError(f"need lower <= upper, got [{low!r}, {high!r}]",
                                path=f"bounds.{name}")
+    _check_costs(problem)
     if problem.horizon is not None:
         total = math.fsum(p.duration for p in problem.phases)
         if not math.isclose(total, problem.horizon, rel_tol=1e-9, abs_tol=0.0):
@@ -466,3 +502,44 @@ def _check_descriptor(desc: Descriptor, n: int, path: str) -> None:
     if len(desc.rhs) != n:
         raise ProblemError(f"rhs needs {n} entries (one per state, in order); got "
                            f"{len(desc.rhs)}", path=f"{path}.rhs")
+
+
+def trajectory_bytes(n: int, m: int, steps: int, phases: int, memory: int) -> int:
+    """Bytes of the arrays one solve keeps for ``steps`` RK4 steps in all.
+
+    Per step the sweep keeps the node, the four stage inputs and slopes and
+    the stage costs (9n + 4 numbers) and the control gradient (m), in double
+    and, for the complex-step products, in complex arithmetic (8 + 16 bytes
+    each); the ddp method keeps A (n x n), B (n x m), the feedback gain
+    (m x n), the stage Hessian ((n+m+1)^2) and the step (m) in doubles;
+    L-BFGS keeps ``memory`` pairs of vectors of the decision's size
+    (steps * m + phases).  Temporaries and the results written come on top.
+    """
+    per_step = 24 * (9 * n + m + 4) + 8 * (n * n + 2 * n * m + (n + m + 1) ** 2 + m)
+    return steps * per_step + 16 * memory * (steps * m + phases)
+
+
+def _check_costs(problem: Problem) -> None:
+    """The arrays of the solve must fit MAX_TRAJECTORY_BYTES, the animation MAX_FRAMES."""
+    n, m = len(problem.states), len(problem.controls)
+    if problem.smoothing_enabled:
+        n += m  # the controls become states; the rates are the inputs
+    steps = sum(p.steps for p in problem.phases)
+    need = trajectory_bytes(n, m, steps, len(problem.phases), problem.solver.memory)
+    if need > MAX_TRAJECTORY_BYTES:
+        worst = max(range(len(problem.phases)), key=lambda i: problem.phases[i].steps)
+        raise ProblemError(
+            f"{steps:,} steps in all need about {need / 1024**3:.1f} GiB of arrays for "
+            f"{n} states and {m} controls; at most {MAX_TRAJECTORY_BYTES / 1024**3:g} GiB "
+            "is allowed", path=f"phases[{worst}].steps",
+            hint="use fewer steps (or a smaller solver.memory)")
+    anim = problem.output.animation
+    if isinstance(anim, Animation):
+        horizon = math.fsum(p.duration_bounds[1] if p.optimize_duration and p.duration_bounds
+                            else p.duration for p in problem.phases)
+        frames = horizon * anim.fps
+        if not frames <= MAX_FRAMES:
+            raise ProblemError(
+                f"{anim.fps} frames per second over a horizon of up to {horizon:g} s make "
+                f"{frames:,.0f} frames; at most {MAX_FRAMES:,} are drawn",
+                path="output.animation.fps", hint="lower fps")

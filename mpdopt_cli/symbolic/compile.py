@@ -32,8 +32,16 @@ import numpy as np
 import sympy as sp
 
 from ..cache import read_json, write_json
+from ..errors import ProblemError
 from .codegen import NUMPY_PRELUDE, Output, as_expr, compile_source, generate, source_hash
 from .model import SymbolicModel, SymbolicPhase
+from .parse import tree_size
+
+#: Largest estimated size of the derivatives of one phase, in expression
+#: nodes (:func:`compile_cost`).  The examples reach 1.0e5 (the rover's 4 x 4
+#: descriptor, 2 s to differentiate); 1.5e6 (a dense 3 x 3 E(q) of a 3-link
+#: pendulum, or a product of 30 sines) took one to several minutes.
+MAX_COMPILE_COST = 500_000
 
 
 @dataclass
@@ -65,9 +73,14 @@ class CompiledModel:
         Parameter values, passed to every callable.
     sources : dict of str to str
         Generated source per dialect (``"numpy"``, ``"numba"``), used by the
-        compiled backend.
+        compiled backend.  A phase whose expressions are those of an earlier
+        phase j has no body of its own: its functions are that phase's
+        (``rhs_3 = rhs_0``), so they are generated and compiled once.
     key : str
         :func:`model_key`: the hash that names the cached generated source.
+    bodies : list of int
+        For each phase, the first phase with the same expressions
+        (:func:`phase_bodies`); backends may share their kernels likewise.
     """
 
     symbolic: SymbolicModel
@@ -76,6 +89,7 @@ class CompiledModel:
     p: np.ndarray
     sources: dict[str, str]
     key: str
+    bodies: list[int] = field(default_factory=list)
 
     @property
     def n(self) -> int:
@@ -148,6 +162,108 @@ def model_key(model: SymbolicModel) -> str:
     return source_hash(*parts)
 
 
+def phase_bodies(model: SymbolicModel) -> list[int]:
+    """For each phase, the index of the first phase with the same expressions.
+
+    Two phases with equal f (or E and N), L, Φ and residual differ only in
+    numbers that are run-time inputs (duration, steps), so one compiled body
+    serves both.
+    """
+    first: dict[tuple[str, ...], int] = {}
+    return [first.setdefault(_phase_signature(ph), i) for i, ph in enumerate(model.phases)]
+
+
+def _phase_signature(ph: SymbolicPhase) -> tuple[str, ...]:
+    return (sp.srepr(ph.rhs), sp.srepr(ph.mass), sp.srepr(ph.running),
+            sp.srepr(ph.point), sp.srepr(ph.residual))
+
+
+def compile_cost(model: SymbolicModel, phase: SymbolicPhase) -> tuple[int, str]:
+    """Estimated size of a phase's first and second derivatives, and the key that costs most.
+
+    For each expression e of f (E⁻¹N for the descriptor form), L, Φ and the
+    residual, with S its tree size (:func:`~mpdopt_cli.symbolic.parse.tree_size`)
+    and D the size of its derivative by the product and chain rules (a
+    product of k varying factors has a derivative of k terms of k - 1 factors
+    each), the estimate is v·D + v²·D²/S for the v = n + m + 1 variables: the
+    Jacobian and the Hessian that compiling forms.  It is computed on the
+    expression graph, so refusing a huge phase costs nothing like compiling it.
+    """
+    variables = set(model.x) | set(model.u) | {model.t}
+    v = len(variables)
+    keyed = [(e, "dynamics") for e in explicit_rhs(phase)]
+    keyed += [(as_expr(phase.running), "cost.running"), (as_expr(phase.point), "cost.terminal")]
+    keyed += [(e, "point_constraint.f") for e in phase.residual]
+    total, worst, worst_key = 0, -1, "dynamics"
+    for expr, key in keyed:
+        size, dsize = tree_size(expr), _derivative_size(expr, variables)
+        cost = v * dsize + v * v * dsize * dsize // max(size, 1)
+        total += cost
+        if cost > worst:
+            worst, worst_key = cost, key
+    if phase.mass is not None and worst_key == "dynamics":
+        worst_key = "descriptor"
+    return total, worst_key
+
+
+def _derivative_size(expr: sp.Basic, variables: set[sp.Symbol]) -> int:
+    """Tree size of d expr / d x (any one variable x), by the rules of differentiation."""
+    size: dict[int, int] = {}
+    deriv: dict[int, int] = {}
+    keep = []
+    stack: list[tuple[sp.Basic, bool]] = [(expr, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if not done:
+            if key in size:
+                continue
+            keep.append(node)
+            if node.args:
+                stack.append((node, True))
+                stack.extend((a, False) for a in node.args if id(a) not in size)
+            else:
+                size[key], deriv[key] = 1, int(node in variables)
+            continue
+        args = node.args
+        size[key] = s = 1 + sum(size[id(a)] for a in args)
+        varying = [a for a in args if deriv[id(a)]]
+        if not varying:
+            deriv[key] = 0
+        elif node.is_Add:
+            deriv[key] = sum(deriv[id(a)] for a in varying)
+        elif node.is_Mul:
+            deriv[key] = sum(s - size[id(a)] + deriv[id(a)] for a in varying)
+        else:  # a power or a function: f'(a) (about the size of f(a)) times a'
+            deriv[key] = s + sum(deriv[id(a)] for a in varying)
+    return deriv[id(expr)]
+
+
+def check_compile_cost(model: SymbolicModel, bodies: list[int] | None = None) -> None:
+    """Refuse a phase whose derivatives would take too long to form (MAX_COMPILE_COST).
+
+    Raises
+    ------
+    ProblemError
+        Naming the phase's key that costs most (``phases[i].dynamics``,
+        ``phases[i].descriptor``, ``phases[i].cost.running``, ...).
+    """
+    bodies = phase_bodies(model) if bodies is None else bodies
+    for i, phase in enumerate(model.phases):
+        if bodies[i] != i:
+            continue  # compiled once, with the phase it repeats
+        cost, key = compile_cost(model, phase)
+        if cost > MAX_COMPILE_COST:
+            what = ("E⁻¹N of the descriptor form" if key == "descriptor"
+                    else "the expressions of this phase")
+            raise ProblemError(
+                f"{what} would be too costly to differentiate (an estimated {cost:.1e} "
+                f"nodes of first and second derivatives; at most {MAX_COMPILE_COST:.0e})",
+                file=model.source, path=f"phases[{i}].{key}",
+                hint="write smaller expressions: fewer factors in a product, a mass matrix "
+                     "with fewer state-dependent entries, or intermediate states")
+
+
 def compile_model(model: SymbolicModel) -> CompiledModel:
     """Build the numeric model of every phase.
 
@@ -158,8 +274,15 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
     Returns
     -------
     CompiledModel
+
+    Raises
+    ------
+    ProblemError
+        For a phase too costly to differentiate (:func:`check_compile_cost`).
     """
     n, m = model.n, model.m
+    bodies = phase_bodies(model)
+    check_compile_cost(model, bodies)
     key = model_key(model)
     cache_name = f"model_{key}.json"
     cached = read_json(cache_name)
@@ -169,7 +292,23 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
         sources = {"numpy": [], "numba": []}
     phases = []
     k = 0
+    compiled_funcs: list[dict[str, Callable]] = []
     for i, ph in enumerate(model.phases):
+        j = bodies[i]
+        if j != i:
+            if fresh:
+                for dialect in ("numpy", "numba"):
+                    sources[dialect].extend(_aliases(FUNCTIONS, i, j))
+            k += len(FUNCTIONS)
+            funcs = compiled_funcs[j]
+            compiled_funcs.append(funcs)
+            phases.append(CompiledPhase(
+                name=ph.name, steps=ph.steps, duration=ph.duration,
+                optimize_duration=ph.optimize_duration, duration_bounds=ph.duration_bounds,
+                rhs=funcs["rhs"], jac=funcs["jac"], point=funcs["point"],
+                point_grad=funcs["point_grad"], n_residual=len(ph.residual),
+                sizes={"n": n, "m": m}))
+            continue
         outs = phase_outputs(model, ph) if fresh else dict.fromkeys(FUNCTIONS)
         funcs = {}
         for fname, olist in outs.items():
@@ -181,6 +320,7 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
             ns = compile_source(sources["numpy"][k], NUMPY_PRELUDE, label)
             k += 1
             funcs[fname] = ns[label]
+        compiled_funcs.append(funcs)
         phases.append(CompiledPhase(
             name=ph.name, steps=ph.steps, duration=ph.duration,
             optimize_duration=ph.optimize_duration, duration_bounds=ph.duration_bounds,
@@ -191,7 +331,12 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
         write_json(cache_name, sources)
     joined = {k: "\n\n".join(v) for k, v in sources.items()}
     return CompiledModel(symbolic=model, phases=phases, x0=model.x0.copy(),
-                         p=model.p_values.copy(), sources=joined, key=key)
+                         p=model.p_values.copy(), sources=joined, key=key, bodies=bodies)
+
+
+def _aliases(names: tuple[str, ...] | list[str], i: int, j: int) -> list[str]:
+    """Source lines that make phase i's functions those of phase j (j < i)."""
+    return [f"{name}_{i} = {name}_{j}" for name in names]
 
 
 def _active_block(H: sp.Matrix) -> tuple[sp.Matrix, list[int]]:
@@ -219,8 +364,12 @@ def adjoint_source(compiled: CompiledModel) -> str:
     """
     def build() -> dict:
         model = compiled.symbolic
+        bodies = compiled.bodies or list(range(len(model.phases)))
         parts = []
         for i, ph in enumerate(model.phases):
+            if bodies[i] != i:
+                parts.extend(_aliases(["vjp"], i, bodies[i]))
+                continue
             e, weights = _stage_weights(model, ph)
             vu = sp.Matrix([sp.diff(e, s) for s in model.u]) if model.u else sp.zeros(0, 1)
             outs = [Output("vx", sp.Matrix([sp.diff(e, s) for s in model.x])),
@@ -286,8 +435,14 @@ def second_order_source(compiled: CompiledModel) -> tuple[str, dict[str, list[in
     """
     def build() -> dict:
         model = compiled.symbolic
+        bodies = compiled.bodies or list(range(len(model.phases)))
         parts, active = [], {}
         for i, ph in enumerate(model.phases):
+            if bodies[i] != i:
+                parts.extend(_aliases(["hess", "point_hess"], i, bodies[i]))
+                for fname in ("hess", "point_hess"):
+                    active[f"{fname}_{i}"] = active[f"{fname}_{bodies[i]}"]
+                continue
             outs, weights = second_order_outputs(model, ph)
             for fname, params in (("hess", list(model.p) + weights),
                                   ("point_hess", list(model.p))):

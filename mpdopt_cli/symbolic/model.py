@@ -160,8 +160,66 @@ def build_model(problem: Any) -> SymbolicModel:
     Raises
     ------
     ProblemError
-        For an expression that does not parse or names something unknown.
+        For an expression that does not parse or names something unknown, or
+        a mass matrix that is singular whatever the state; a value set by
+        ``--set KEY=VALUE`` is named as that option, not as the file.
     """
+    try:
+        return _build_model(problem)
+    except ProblemError as exc:
+        overrides = getattr(problem, "overrides", ())
+        if not overrides:
+            raise
+        from ..spec.load import attribute_override
+        raise attribute_override(exc, overrides) from None
+
+
+def _check_mass(mass: sp.Matrix, known: dict[sp.Symbol, float], *, file: str | None,
+                path: str) -> None:
+    """Refuse a mass matrix E that is singular as written, before anything is compiled.
+
+    A zero row or column is read off the expressions.  Otherwise E is
+    evaluated (parameters at their values, every other name at three fixed
+    pseudo-random points in [0.2, 0.8]); singular at each point it could be
+    evaluated at means singular for every state (a constant E, or rows that
+    are multiples of each other), which would divide by zero at the first
+    step.  A matrix singular only somewhere remains the solver's concern.
+    """
+    n = mass.shape[0]
+    for r in range(n):
+        if all(e == 0 for e in mass.row(r)):
+            raise ProblemError(f"row {r} of the mass matrix is zero, so E is singular for "
+                               "every state", file=file, path=f"{path}[{r}]")
+    for c in range(n):
+        if all(e == 0 for e in mass.col(c)):
+            raise ProblemError(f"column {c} of the mass matrix is zero, so E is singular "
+                               "for every state", file=file, path=path)
+    names = sorted(set().union(*(e.free_symbols for e in mass)) - set(known), key=str)
+    rng = np.random.default_rng(0)
+    tried, worst = 0, 0.0
+    for _ in range(3):
+        point = {**{s: sp.Float(v) for s, v in known.items()},
+                 **{s: sp.Float(rng.uniform(0.2, 0.8)) for s in names}}
+        try:
+            values = np.array([[complex(e.xreplace(point).evalf(15)) for e in mass.row(r)]
+                               for r in range(n)])
+        except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+            continue
+        if not np.isfinite(values).all() or np.abs(values.imag).max() > 0:
+            continue
+        sv = np.linalg.svd(values.real, compute_uv=False)
+        ratio = float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
+        tried, worst = tried + 1, max(worst, ratio)
+        if ratio > 1e-12:
+            return
+    if tried:
+        where = "" if not names else f" at every state tried ({tried} points)"
+        raise ProblemError(f"the mass matrix is singular{where}: its smallest singular "
+                           f"value is {worst:.1e} times its largest; E must be invertible",
+                           file=file, path=path)
+
+
+def _build_model(problem: Any) -> SymbolicModel:
     file = getattr(problem, "source", None)
     p_syms, p_values = _parameters(problem, file)
     const_names: dict[str, sp.Expr] = {s.name: sp.Float(p_values[s.name]) for s in p_syms}
@@ -208,6 +266,8 @@ def build_model(problem: Any) -> SymbolicModel:
             f = [parse(e, f"{base}.descriptor.rhs[{j}]") for j, e in enumerate(d.rhs)]
             mass = sp.Matrix(n, n, lambda r, c: parse(
                 d.mass_matrix[r][c], f"{base}.descriptor.mass_matrix[{r}][{c}]"))
+            _check_mass(mass, {s: p_values[s.name] for s in p_syms}, file=file,
+                        path=f"{base}.descriptor.mass_matrix")
             if smoothing:
                 # E acts on the user's states only; the control states have
                 # identity mass (du/dt = v).

@@ -30,7 +30,8 @@ import sympy as sp
 from ..errors import ProblemError
 from .functions import CONSTANTS, FUNCTIONS
 
-__all__ = ["parse_expression", "free_names", "MAX_LENGTH", "MAX_DEPTH", "MAX_EXPONENT"]
+__all__ = ["parse_expression", "free_names", "tree_size", "MAX_LENGTH", "MAX_DEPTH",
+           "MAX_EXPONENT", "MAX_NAME_EXPONENT", "MAX_NODES"]
 
 #: Longest expression accepted, in characters.
 MAX_LENGTH = 10_000
@@ -39,6 +40,17 @@ MAX_LENGTH = 10_000
 MAX_DEPTH = 100
 #: Largest |exponent| of a power whose base is not a plain name.
 MAX_EXPONENT = 1000
+#: Largest |exponent| of a power of a plain name (``v**n``, also as sympy
+#: combines powers: ``(v**1000)**1000``).  Second derivatives hold n(n-1)
+#: exactly and the generated code writes an integer as a 64-bit literal, so
+#: n(n-1) < 2**63 needs |n| < 3e9; and |v**n| is beyond a double for
+#: |v| >= 1.001 once n > 7e5.  1e6 keeps a margin on both.
+MAX_NAME_EXPONENT = 10**6
+#: Largest expression, in sympy nodes (symbols, numbers, operations), once
+#: built: parameters substituted, powers and products combined.  Every node
+#: is differentiated twice, so the cost of compiling grows faster than this;
+#: the largest expression of the examples has 59.
+MAX_NODES = 1000
 #: Largest magnitude of a number, as for a double (about 1.8e308).
 _LOG10_MAX = 308.0
 _INT_MAX = 10**308
@@ -164,7 +176,46 @@ def parse_expression(source: str | int | float, names: Mapping[str, sp.Expr], *,
     if not text:
         raise fail("empty expression")
     tree = _parse_tree(text, fail)
-    return _Builder(text, names, fail).build(tree.body, 1)[0]
+    # Counted before sympy sees it: building costs milliseconds per
+    # function call, so a long product of sines took seconds to refuse.
+    written = sum(isinstance(n, ast.expr) for n in ast.walk(tree))
+    if written > MAX_NODES:
+        raise fail(_too_large(written))
+    expr = _Builder(text, names, fail).build(tree.body, 1)[0]
+    size = tree_size(expr)
+    if size > MAX_NODES:
+        raise fail(_too_large(size))
+    return expr
+
+
+def _too_large(size: int) -> str:
+    return (f"expression is too large ({size:,} operations, names and numbers; at most "
+            f"{MAX_NODES:,}): it is differentiated twice when compiled")
+
+
+def tree_size(expr: sp.Basic) -> int:
+    """Number of nodes of ``expr`` written out as a tree (shared parts counted each time).
+
+    The count is what differentiation and code generation walk; it is
+    computed on the expression's graph (each distinct subexpression once),
+    so it is cheap even when the tree it counts is astronomically large.
+    """
+    sizes: dict[int, int] = {}
+    stack: list[tuple[sp.Basic, bool]] = [(expr, False)]
+    keep = []  # holds the nodes whose id() is a key, so no id is reused
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if done:
+            sizes[key] = 1 + sum(sizes[id(a)] for a in node.args)
+        elif key not in sizes:
+            keep.append(node)
+            if node.args:
+                stack.append((node, True))
+                stack.extend((a, False) for a in node.args if id(a) not in sizes)
+            else:
+                sizes[key] = 1
+    return sizes[id(expr)]
 
 
 def _parse_tree(text: str, fail: _Fail) -> ast.Expression:
@@ -440,6 +491,10 @@ class _Builder:
         # New numbers appear as the value itself, a numeric term of a sum or
         # the coefficient of a product (sympy keeps that first in a Mul).
         for part in (value, *value.args):
+            if (part.is_Pow and part.exp.is_Number
+                    and abs(float(part.exp)) > MAX_NAME_EXPONENT):
+                raise self.fail(f"the exponent is too large (|exponent| at most "
+                                f"{MAX_NAME_EXPONENT:.0e})", node)
             number = part.args[0] if part.is_Mul else part
             if number.is_Number:
                 _checked_number(number, lambda m: self.fail(m, node))

@@ -122,7 +122,8 @@ def test_overrides_apply_before_validation(write, minimal_toml):
     assert p.parameters["k"] == 3.5 and p.phases[0].steps == 400 and p.solver.method == "cg"
     with pytest.raises(ProblemError) as info:
         load_problem(path, ["solver.method=gd"])
-    assert info.value.path == "solver.method" and info.value.file == str(path)
+    # the value at fault was written on the command line, not in the file
+    assert info.value.path == "solver.method" and info.value.file == "--set solver.method=gd"
     with pytest.raises(ProblemError) as info:
         load_problem(path, ["phases[3].steps=4"])
     assert info.value.file == "--set" and info.value.path == "phases[3].steps"

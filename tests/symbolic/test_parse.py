@@ -317,9 +317,10 @@ def test_depth_limit():
 
 
 def test_long_flat_sums_and_products_cost_no_depth():
-    assert parse(" + ".join(["x"] * 1000)) == 1000 * x
-    assert parse(" * ".join(["x"] * 1000)) == x**1000
-    assert parse(" - ".join(["x"] * 999)) == -997 * x
+    # 400 operands: four times MAX_DEPTH, within MAX_NODES
+    assert parse(" + ".join(["x"] * 400)) == 400 * x
+    assert parse(" * ".join(["x"] * 400)) == x**400
+    assert parse(" - ".join(["x"] * 399)) == -397 * x
 
 
 # -- fuzzing: nothing but a sympy expression or a ProblemError ---------------------
