@@ -14,12 +14,29 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0"
 
-from .api import (evaluate_controls, prepare, read_results, solve, solve_many,  # noqa: E402
-                  write_results)
-from .errors import MpdoptError, ProblemError, SolverError  # noqa: E402
-from .result import PhaseResult, Result  # noqa: E402
-from .spec import load_problem  # noqa: E402
+_LAZY = {
+    **dict.fromkeys(["evaluate_controls", "prepare", "read_results", "solve", "solve_many",
+                     "write_results"], ".api"),
+    **dict.fromkeys(["MpdoptError", "ProblemError", "SolverError"], ".errors"),
+    **dict.fromkeys(["PhaseResult", "Result"], ".result"),
+    "load_problem": ".spec",
+}
 
 __all__ = ["__version__", "load_problem", "prepare", "solve", "solve_many", "write_results",
            "read_results", "evaluate_controls", "Result", "PhaseResult",
            "MpdoptError", "ProblemError", "SolverError"]
+
+
+def __getattr__(name: str):
+    # The API is imported on first use: `import mpdopt_cli` (and the console
+    # script's start) loads no numeric library until something needs it.
+    if name in _LAZY:
+        from importlib import import_module
+        value = getattr(import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
