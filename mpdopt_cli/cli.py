@@ -14,16 +14,19 @@ from .commands.plot import plot_command
 from .commands.schema import schema_command
 from .commands.solve import solve_command
 
+# Help text is plain text: with rich markup on, a bracketed word such as
+# `[output]` or `[solver]` (the file's tables) would be taken for a style tag
+# and vanish.
 app = typer.Typer(
-    name="mpdopt", no_args_is_help=True, add_completion=False,
+    name="mpdopt", no_args_is_help=True, add_completion=False, rich_markup_mode=None,
     help="Adjoint-based trajectory optimisation of smooth and switched systems.\n\n"
          "Example: mpdopt solve problems/rover-upright-smooth.toml",
     context_settings={"help_option_names": ["-h", "--help"]})
 
 ProblemFile = Annotated[Path, typer.Argument(help="A problem file (.toml, .yaml, .yml).",
-                                             show_default=False)]
+                                             metavar="FILE", show_default=False)]
 SetOption = Annotated[Optional[list[str]], typer.Option(
-    "--set", help="Override a value of the file: KEY=VALUE, e.g. parameters.Mp=1.2 or "
+    "--set", metavar="KEY=VALUE", help="Override a value of the file: KEY=VALUE, e.g. parameters.Mp=1.2 or "
                   "phases[0].steps=400 (repeatable).", show_default=False)]
 
 
@@ -42,17 +45,20 @@ def main(version: Annotated[bool, typer.Option("--version", callback=_version,
 
 @app.command("solve")
 def solve(file: ProblemFile, overrides: SetOption = None,
-          out: Annotated[Optional[Path], typer.Option("--out", "-o",
+          out: Annotated[Optional[Path], typer.Option("--out", "-o", metavar="DIR",
                          help="Results folder (default: [output] dir or results/<name>).")]
           = None,
           method: Annotated[Optional[str], typer.Option(
+              metavar="NAME",
               help="auto | ddp | lbfgs | cg | sd | newton-cg (default: the file's [solver] method).")]
           = None,
-          max_iter: Annotated[Optional[int], typer.Option(help="Iteration limit.")] = None,
+          max_iter: Annotated[Optional[int], typer.Option(
+              metavar="N", help="Iteration limit.")] = None,
           backend: Annotated[Optional[str], typer.Option(
-              help="auto | numba | numpy (default: the file's, else auto).")] = None,
+              metavar="NAME", help="auto | numba | numpy (default: the file's, else auto).")]
+          = None,
           init: Annotated[Optional[Path], typer.Option(
-              help="Warm start from a previous results folder.")] = None,
+              metavar="DIR", help="Warm start from a previous results folder.")] = None,
           quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress.")] = False,
           as_json: Annotated[bool, typer.Option("--json",
                              help="Print summary.json to standard output.")] = False) -> None:
@@ -73,8 +79,9 @@ def check(file: ProblemFile, overrides: SetOption = None) -> None:
 
 
 @app.command("plot")
-def plot(folders: Annotated[list[Path], typer.Argument(help="One or more results folders.")],
-         out: Annotated[Optional[Path], typer.Option("--out", "-o",
+def plot(folders: Annotated[list[Path], typer.Argument(help="One or more results folders.",
+                                                       metavar="DIR")],
+         out: Annotated[Optional[Path], typer.Option("--out", "-o", metavar="DIR",
                         help="Where overlaid figures go (several folders).")] = None) -> None:
     """Redraw the figures of a results folder, or overlay several.
 
@@ -95,28 +102,39 @@ def schema() -> None:
 @app.command("batch")
 def batch(paths: Annotated[list[Path], typer.Argument(
               help="Problem files, or folders of them (*.toml, *.yaml, *.yml).",
-              show_default=False)],
-          out: Annotated[Path, typer.Option("--out", "-o",
+              metavar="PATH", show_default=False)],
+          out: Annotated[Path, typer.Option("--out", "-o", metavar="DIR",
                          help="Where the results folders, batch.csv and batch.json go.")],
           jobs: Annotated[Optional[int], typer.Option(
-              "--jobs", "-j", help="Local processes (default: the number of CPUs).")] = None,
+              "--jobs", "-j", metavar="N",
+              help="Local processes (default: the number of CPUs).")] = None,
           junit: Annotated[Optional[Path], typer.Option(
-              help="Also write a JUnit XML report here.")] = None,
+              metavar="FILE", help="Also write a JUnit XML report here.")] = None,
+          timeout: Annotated[Optional[float], typer.Option(
+              metavar="SECONDS",
+              help="Time limit of each run (default: none). A run past it is a failed "
+                   "run, 'timed out after N s', and the others go on: it is stopped as "
+                   "Ctrl-C would stop it (its best iterate is written) and killed 10 s "
+                   "later if it has not stopped. With --backend numpy (threads) a run is "
+                   "stopped at its next sweep only, so the time before its first sweep "
+                   "(reading and compiling) is not limited. Not with --dask.")] = None,
           sweeps: Annotated[Optional[list[str]], typer.Option(
-              "--sweep", help="Solve one file for each value: KEY=V1,V2,... (repeatable: "
+              "--sweep", metavar="KEY=V1,V2,...", help="Solve one file for each value: KEY=V1,V2,... (repeatable: "
                               "every combination).", show_default=False)] = None,
           overrides: SetOption = None,
           method: Annotated[Optional[str], typer.Option(
+              metavar="NAME",
               help="auto | ddp | lbfgs | cg | sd | newton-cg (default: each file's).")] = None,
-          max_iter: Annotated[Optional[int], typer.Option(help="Iteration limit.")] = None,
+          max_iter: Annotated[Optional[int], typer.Option(
+              metavar="N", help="Iteration limit.")] = None,
           backend: Annotated[Optional[str], typer.Option(
-              help="auto | numba | numpy (default: each file's, else auto). With numpy "
+              metavar="NAME", help="auto | numba | numpy (default: each file's, else auto). With numpy "
                    "the runs go in threads of one process, those of one model in lock-step "
                    "(one batched sweep for all; --jobs has no effect).")] = None,
           figures: Annotated[bool, typer.Option(
               help="Draw the figures of every results folder.")] = True,
           dask: Annotated[Optional[str], typer.Option(
-              help="Run on the Dask cluster whose scheduler is at this address.")] = None,
+              metavar="ADDRESS", help="Run on the Dask cluster whose scheduler is at this address.")] = None,
           quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress.")]
           = False) -> None:
     """Solve many problem files, or one over a grid of values, in parallel.
@@ -124,4 +142,4 @@ def batch(paths: Annotated[list[Path], typer.Argument(
     Example: mpdopt batch problems/ --out results/ci --junit results/ci/junit.xml
     """
     batch_command(paths, out, jobs, junit, sweeps or [], overrides or [], method, max_iter,
-                  backend, figures, dask, quiet)
+                  backend, figures, dask, quiet, timeout)

@@ -7,6 +7,7 @@ converged, 2 bad input, 130 interrupted.
 from __future__ import annotations
 
 import json
+import re
 import sys
 import time
 from contextlib import contextmanager
@@ -16,10 +17,59 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+from rich.text import Text
 
 from .errors import MpdoptError, ProblemError, SolverError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+#: Characters that must never reach a terminal as they are: the C0 and C1
+#: control codes (ESC starts the sequences that move the cursor, clear the
+#: screen or set the window title; CR and BS overwrite what was printed), DEL,
+#: and the invisible format characters that reorder or hide text (bidi
+#: overrides and isolates, zero-width characters, the BOM).
+_UNSAFE = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u2028-\u202e"
+                     "\u2060-\u2069\ufeff]")
+_UNSAFE_KEEP_NEWLINES = re.compile("[\x00-\x09\x0b-\x1f\x7f-\x9f\u200b-\u200f"
+                                   "\u2028-\u202e\u2060-\u2069\ufeff]")
+
+
+def _visible(match: re.Match) -> str:
+    code = ord(match.group())
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+
+
+def printable(text: object, *, newlines: bool = False) -> str:
+    """Text from a file (or anything derived from it) made safe for a terminal.
+
+    Every control or invisible format character becomes a visible escape
+    (ESC is shown as ``\\x1b``), so what a problem file says can neither
+    drive the terminal nor hide part of a line.  The result is plain text:
+    rich markup in it is *not* escaped (see :func:`markup_safe`).
+
+    Parameters
+    ----------
+    text : object
+        Converted with ``str`` first.
+    newlines : bool
+        Keep line breaks (for messages of several lines); else they are
+        escaped too, so a name stays on one line.
+    """
+    pattern = _UNSAFE_KEEP_NEWLINES if newlines else _UNSAFE
+    return pattern.sub(_visible, str(text))
+
+
+def markup_safe(text: object, *, newlines: bool = False) -> str:
+    """:func:`printable`, then rich markup escaped: for a string printed with
+    ``markup=True`` (a ``[/x]`` in a name is shown, never parsed)."""
+    return escape(printable(text, newlines=newlines))
+
+
+def plain(text: object) -> Text:
+    """A rich :class:`~rich.text.Text` of :func:`printable` text: for table
+    cells and titles, which rich would otherwise parse as markup."""
+    return Text(printable(text))
+
 
 #: stderr carries progress and messages; stdout stays clean for --json.
 err = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -44,7 +94,8 @@ def error_boundary(*, as_json: bool = False) -> Iterator[None]:
 def _fail(message: str, code: int, as_json: bool, kind: str) -> None:
     if as_json:
         print(json.dumps({"error": kind, "message": message, "exit_code": code}))
-    err.print(f"[bold red]error[/] ({kind}): {escape(message)}", markup=True, highlight=False)
+    err.print(f"[bold red]error[/] ({kind}): {markup_safe(message, newlines=True)}",
+              markup=True, highlight=False)
     raise typer.Exit(code)
 
 
@@ -70,7 +121,7 @@ class Progress:
 
     def note(self, text: str) -> None:
         if self.enabled:
-            err.print(text, markup=False, highlight=False)
+            err.print(printable(text, newlines=True), markup=False, highlight=False)
 
     def __enter__(self) -> "Progress":
         if self.live:
@@ -93,7 +144,7 @@ class Progress:
                 f"{state.gradient_norm:.3e}  step = {step:.3e}"
                 + (f"  (stage {stage})" if stage else ""))
         if self.live:
-            self._status.update(line)
+            self._status.update(plain(line))
             return
         now = time.perf_counter()
         if state.nit <= 1 or now - self._last >= self.every or self._stage != stage:
@@ -104,20 +155,23 @@ class Progress:
 
 def summary_table(result, folder) -> Table:
     """The short table printed at the end of a solve."""
-    table = Table(title=f"mpdopt: {result.problem}", show_header=False, box=None)
+    table = Table(title=plain(f"mpdopt: {result.problem}"), show_header=False, box=None)
     table.add_column(style="bold")
     table.add_column()
-    table.add_row("cost J", f"{result.cost:.10e}")
+    rows = [("cost J", f"{result.cost:.10e}")]
     for ph in result.phases:
         res = "" if ph.residual is None else f", |f| = {ph.residual:.3e}"
-        table.add_row(f"  {ph.name}", f"running {ph.running_cost:.6e}, point "
-                      f"{ph.point_cost:.6e}{res}")
-    table.add_row("iterations", str(result.nit))
-    table.add_row("gradient", f"{result.gradient_norm:.3e}")
-    table.add_row("wall time", f"{result.wall_time_s:.2f} s "
-                  f"(compile {result.timings.get('compile_s', 0):.2f} s)")
-    table.add_row("method", f"{result.method} / {result.line_search} ({result.backend})")
-    table.add_row("status", ("converged: " if result.success else "NOT converged: ")
-                  + result.message.removeprefix("converged: "))
-    table.add_row("results", str(folder))
+        rows.append((f"  {ph.name}", f"running {ph.running_cost:.6e}, point "
+                     f"{ph.point_cost:.6e}{res}"))
+    rows += [("iterations", str(result.nit)),
+             ("gradient", f"{result.gradient_norm:.3e}"),
+             ("wall time", f"{result.wall_time_s:.2f} s "
+                           f"(compile {result.timings.get('compile_s', 0):.2f} s)"),
+             ("method", f"{result.method} / {result.line_search} ({result.backend})"),
+             ("status", ("converged: " if result.success else "NOT converged: ")
+              + result.message.removeprefix("converged: ")),
+             ("results", str(folder))]
+    # Every cell as plain text: phase names, messages and paths come from files.
+    for label, value in rows:
+        table.add_row(plain(label), plain(value))
     return table

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..console import err, error_boundary
+from ..console import err, error_boundary, plain
 from ..report import plot_folders
 
 
@@ -12,4 +12,4 @@ def plot_command(folders: list[Path], out: Path | None) -> None:
     with error_boundary():
         written = plot_folders(folders, out)
         for path in written:
-            err.print(f"wrote {path}")
+            err.print(plain(f"wrote {path}"))  # a path is the user's text, not markup

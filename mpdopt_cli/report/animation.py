@@ -5,6 +5,13 @@ states, the parameters and ``t``.  They are parsed with the whitelisted
 parser (nothing from a file is executed), evaluated on every node, resampled
 to ``fps`` frames per second of simulated time and drawn with
 :class:`matplotlib.animation.FuncAnimation` into a GIF.
+
+What a GIF can cost is bounded whatever the file says: at most
+:data:`MAX_FRAMES` frames (a longer animation is resampled to that many,
+over the whole horizon), played at most :data:`MAX_PLAYBACK_FPS` frames per
+second (the shortest delay viewers honour); only the finite part of the
+time grid is drawn (a duration of 1e308 gives a horizon no frame count can
+cover).
 """
 
 from __future__ import annotations
@@ -35,6 +42,10 @@ DEFAULT_FPS = 20
 MARGIN = 0.10
 #: Width over height of the drawing area of a frame (5 x 4 in less the title).
 BOX_ASPECT = 1.3
+#: The most frames a GIF gets (50 s at the default 20 fps).
+MAX_FRAMES = 1000
+#: GIF delays below 20 ms are not honoured by viewers (they show 100 ms).
+MAX_PLAYBACK_FPS = 50
 
 
 def _get(table: Any, key: str, default: Any = None) -> Any:
@@ -205,17 +216,27 @@ def plan_animation(table: Any, state_names: list[str], parameters: Mapping[str, 
 
 
 def frame_times(t: np.ndarray, fps: int) -> np.ndarray:
-    """Frame times, seconds: ``fps`` frames per simulated second, at least 2."""
-    t0, t1 = float(np.min(t)), float(np.max(t))
-    count = max(2, int(round((t1 - t0) * fps)))
+    """Frame times, seconds: ``fps`` frames per simulated second, at least 2
+    and at most :data:`MAX_FRAMES`, over the finite times of ``t``."""
+    finite = t[np.isfinite(t)]
+    if finite.size == 0:
+        return np.zeros(2)
+    t0, t1 = float(np.min(finite)), float(np.max(finite))
+    with np.errstate(over="ignore"):
+        frames = (t1 - t0) * float(fps)
+    count = MAX_FRAMES if not math.isfinite(frames) else int(min(max(2.0, round(frames)),
+                                                                  MAX_FRAMES))
     return np.linspace(t0, t1, count)
 
 
 def _resample(t: np.ndarray, values: np.ndarray, tf: np.ndarray) -> np.ndarray:
     # A switch time appears twice; states are continuous there, so the
     # first of the two rows stands for both.
-    tu, first = np.unique(t, return_index=True)
-    return np.interp(tf, tu, values[first])
+    keep = np.isfinite(t)
+    if not keep.any():
+        return np.full(tf.shape, np.nan)
+    tu, first = np.unique(t[keep], return_index=True)
+    return np.interp(tf, tu, values[keep][first])
 
 
 def _auto_limits(xs: list[np.ndarray], ys: list[np.ndarray],
@@ -248,6 +269,12 @@ def _fit_box(xlim: tuple[float, float], ylim: tuple[float, float],
         pad = 0.5 * (w / aspect - h)
         y0, y1 = y0 - pad, y1 + pad
     return (x0, x1), (y0, y1)
+
+
+def _clock(t: float) -> str:
+    """A frame's time for its label: 2 decimals, or 4 digits when huge (a
+    fixed-point 1e308 is a line of 300 digits, slow to draw on every frame)."""
+    return f"{t:.2f}" if abs(t) < 1e6 else f"{t:.4g}"
 
 
 def _phase_at(result: Result, tf: float) -> str:
@@ -354,7 +381,7 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
     # Equal scales on both axes: the box shrinks to the limits' proportions.
     ax.set_aspect("equal", adjustable="box")
     ax.grid(True, alpha=0.3)
-    ax.set_title(result.problem, fontsize=10)
+    ax.set_title(result.problem, fontsize=10, parse_math=False)
     if plan.ground is not None:
         ax.axhline(plan.ground, color="0.35", linewidth=1.5)
     _freeze_background(fig, ax)
@@ -365,7 +392,8 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
     names = list(plan.points)
     markers = ax.plot([], [], "o", color="C3", markersize=5, zorder=3)[0]
     label = ax.text(0.02, 0.97, "", transform=ax.transAxes, ha="left", va="top",
-                    fontsize=9, family="monospace") if plan.time_label else None
+                    fontsize=9, family="monospace",
+                    parse_math=False) if plan.time_label else None
 
     def update(k: int) -> list:
         for line, (a, b) in zip(seg_lines, plan.segments):
@@ -375,10 +403,10 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
             patch.set_radius(abs(r[k]) if np.isfinite(r[k]) else 0.0)
         markers.set_data([px[n][k] for n in names], [py[n][k] for n in names])
         if label is not None:
-            label.set_text(f"t = {tf[k]:.2f} s  {_phase_at(result, tf[k])}")
+            label.set_text(f"t = {_clock(tf[k])} s  {_phase_at(result, tf[k])[:40]}")
         return [*seg_lines, *patches, markers]
 
     anim = FuncAnimation(fig, update, frames=len(tf), blit=False, repeat=False,
                          cache_frame_data=False)
-    anim.save(str(path), writer=_GifWriter(fps=plan.fps), dpi=DPI)
+    anim.save(str(path), writer=_GifWriter(fps=min(plan.fps, MAX_PLAYBACK_FPS)), dpi=DPI)
     return len(tf)

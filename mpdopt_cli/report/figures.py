@@ -8,6 +8,11 @@ behind and does not change the backend of a program that uses mpdopt.
 Each drawing function takes a list of *runs* ``(label, result)``; one run
 draws a folder's own figures, several overlay them for a comparison (one
 colour per run, the label in the legend).
+
+Names come from problem files and are drawn as they are written: never as
+mathtext (a ``$`` in a phase name is a dollar sign, and ``$\\frac{$`` cannot
+make a figure fail), shortened when very long.  Non-finite or huge times
+(a duration of 1e308) give a figure with what can be drawn, not an error.
 """
 
 from __future__ import annotations
@@ -36,6 +41,27 @@ HEAD_IN = 0.7
 TIME_LABEL = "t [s]"
 BOUNDARY_STYLE = {"color": "0.45", "linestyle": "--", "linewidth": 0.9}
 FIGURE_NAMES = ("cost.png", "states.png", "controls.png")
+#: Characters of a name drawn in a figure; a longer one is cut with "...".
+MAX_LABEL = 40
+
+
+def plain_label(text: str | None, width: int = MAX_LABEL) -> str | None:
+    """A name from a file as matplotlib must draw it: no mathtext, bounded length.
+
+    Used where the text goes through a legend or another path that parses
+    mathtext; text drawn directly is drawn with ``parse_math=False``.
+    """
+    if text is None:
+        return None
+    text = str(text)
+    if len(text) > width:
+        text = text[:width - 3] + "..."
+    return text.replace("$", r"\$")
+
+
+def _short(text: str, width: int = MAX_LABEL) -> str:
+    text = str(text)
+    return text if len(text) <= width else text[:width - 3] + "..."
 
 
 def new_figure(n_axes: int, *, sharex: bool = True) -> tuple[Figure, list[Axes]]:
@@ -80,7 +106,7 @@ def _no_data(ax: Axes, text: str) -> None:
 
 
 def _switch_times(result: Result) -> list[float]:
-    return [float(p.t_end) for p in result.phases[:-1]]
+    return [float(p.t_end) for p in result.phases[:-1] if math.isfinite(float(p.t_end))]
 
 
 def _same_phases(runs: Sequence[Run]) -> bool:
@@ -107,11 +133,14 @@ def _phase_names(fig: Figure, ax: Axes, result: Result) -> None:
     renderer = fig.canvas.get_renderer()
     placed: list[list] = []  # per row: the window extents already used
     for phase in result.phases:
-        mid = 0.5 * (float(phase.t_start) + float(phase.t_end))
+        # Halves first: the sum of two huge times would overflow.
+        mid = 0.5 * float(phase.t_start) + 0.5 * float(phase.t_end)
+        if not math.isfinite(mid):
+            continue
         for row in range(4):
-            text = ax.text(mid, 1.02 + 0.11 * row, phase.name, transform=trans,
+            text = ax.text(mid, 1.02 + 0.11 * row, _short(phase.name), transform=trans,
                            ha="center", va="bottom", fontsize=8.5, color="0.25",
-                           clip_on=False)
+                           clip_on=False, parse_math=False)
             box = text.get_window_extent(renderer).expanded(1.08, 1.0)
             while len(placed) <= row:
                 placed.append([])
@@ -156,7 +185,7 @@ def _legend(fig: Figure, runs: Sequence[Run]) -> None:
 
 def _title(runs: Sequence[Run], what: str) -> str:
     if len(runs) == 1:
-        return f"{runs[0][1].problem}: {what}"
+        return f"{plain_label(runs[0][1].problem)}: {what}"
     return f"comparison: {what}"
 
 
@@ -178,7 +207,7 @@ def draw_cost(runs: Sequence[Run], path: Path) -> Path:
         it = np.arange(cost.size)
         ok = np.isfinite(cost)
         finite_all.append(cost[ok])
-        name = label if label is not None else "J"
+        name = plain_label(label) if label is not None else "J"
         if len(runs) > 1:
             name = f"{name} (J = {res.cost:.6g})"
         marker = "o" if cost.size <= 40 else None
@@ -203,8 +232,8 @@ def draw_cost(runs: Sequence[Run], path: Path) -> Path:
     if len(runs) == 1:
         res = runs[0][1]
         state = "converged" if res.success else "not converged"
-        fig.suptitle(f"{res.problem}: final J = {res.cost:.6g}  "
-                     f"({state}, {res.nit} iterations)")
+        fig.suptitle(f"{_short(res.problem)}: final J = {res.cost:.6g}  "
+                     f"({state}, {res.nit} iterations)", parse_math=False)
     else:
         fig.suptitle(_title(runs, "cost"))
     _legend(fig, runs)
@@ -213,7 +242,8 @@ def draw_cost(runs: Sequence[Run], path: Path) -> Path:
 
 def axis_label(name: str, width: int = 18) -> str:
     """``name`` broken at underscores into lines of about ``width`` characters,
-    so a long state name stays within its own axis."""
+    so a long state name stays within its own axis (no mathtext)."""
+    name = plain_label(name, 3 * MAX_LABEL)
     lines: list[str] = []
     for part in name.split("_"):
         if lines and len(lines[-1]) + 1 + len(part) <= width:
@@ -252,7 +282,7 @@ def draw_states(runs: Sequence[Run], path: Path) -> Path:
             line = {"color": _color(j), "linestyle": _dash(j, runs), "linewidth": 1.4}
             for i, name in enumerate(res.state_names):
                 axes[names.index(name)].plot(res.t, x[:, i], **line,
-                                             label=label if i == 0 else None)
+                                             label=plain_label(label) if i == 0 else None)
         for ax, name in zip(axes, names):
             ax.set_ylabel(axis_label(name))
         axes[-1].set_xlabel(TIME_LABEL)
@@ -292,7 +322,7 @@ def draw_controls(runs: Sequence[Run], path: Path) -> Path:
             line = {"color": _color(j), "linestyle": _dash(j, runs), "linewidth": 1.4}
             for i, name in enumerate(res.control_names):
                 axes[names.index(name)].plot(res.t, u[:, i], **line, drawstyle=style,
-                                             label=label if i == 0 else None)
+                                             label=plain_label(label) if i == 0 else None)
             if res.v is not None:
                 v = np.asarray(res.v, dtype=float).reshape(k, -1)
                 for i, name in enumerate(res.control_names):
