@@ -21,8 +21,10 @@ from typing import Any, Callable
 import numpy as np
 
 from .backends import Layout, make_backend
+from .backends.riccati import shifted_newton_step
 from .errors import ProblemError
-from .optimize import ddp, minimize
+from .optimize import ddp, lbfgs, minimize
+from .optimize.base import outcome
 from .result import PhaseResult, Result
 from .spec import Problem, load_problem
 from .symbolic import build_model, compile_model
@@ -56,16 +58,57 @@ class Prepared:
         sym = self.compiled.symbolic
         bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
         self.layout = Layout(self.backend, node_controls=sym.smoothing and bounded)
-        #: Seconds of that spent on the ddp method's kernels (0 when not used).
+        self._warmed: set[str] = set()
+        #: Seconds of that spent on the first-call work of the file's method
+        #: (:meth:`warm`; 0 when not done here).
         self.kernels_s = 0.0
-        # With the compiled backend, the ddp kernels are compiled here too, so
-        # compile time is counted (and shown) where it happens; with the numpy
-        # reference they are compiled by the first ddp solve (see `solve`).
-        if self.method == "ddp" and self.backend.name == "numba":
-            t = time.perf_counter()
-            ddp.stagewise_for(self.layout)
-            self.kernels_s = time.perf_counter() - t
+        # With the compiled backend the method's kernels are compiled (or
+        # loaded) here too, so compile time is counted (and shown) where it
+        # happens and a solve's time is the optimisation alone; with the
+        # numpy reference they are compiled by the first solve (see `solve`),
+        # where they count as compile time as well.
+        if self.backend.name == "numba":
+            self.kernels_s = self.warm(self.method)
         self.compile_s = time.perf_counter() - start
+
+    def warm(self, method: str) -> float:
+        """Do what the first solve by ``method`` would otherwise do first.
+
+        numba compiles a kernel, or loads its cached machine code, on the
+        kernel's first call; the symbolic structure test of ddp's stages
+        (:attr:`quadratic`) is a few sympy derivatives.  Done here once per
+        method, on tiny inputs of the types a solve passes (one compiled
+        signature each), so that they are counted as compile time.
+
+        Parameters
+        ----------
+        method : str
+            A resolved method (not "auto").
+
+        Returns
+        -------
+        float
+            Seconds spent; 0 when already done for this method.
+        """
+        if method in self._warmed:
+            return 0.0
+        start = time.perf_counter()
+        self._warmed.add(method)
+        one, row = np.ones((1, 1)), np.ones(1)
+        if method == "ddp" and ddp.applicable(self.layout) is None:
+            ddp.stagewise_for(self.layout)  # its constructor runs every kernel once
+            self.quadratic  # noqa: B018  (decides the default stages)
+            if len(self.layout.free):  # the durations' shifted Newton step
+                shifted_newton_step(one, row, 0.0, 1e-4, 1e-20, 1e40, np.empty(1))
+        elif method == "lbfgs" and lbfgs._two_loop_compiled is not None:
+            lbfgs._two_loop_compiled(one, one, row, row)  # the two-loop recursion
+        elif method == "newton-cg":  # complex-step products: the complex sweep
+            w = self.layout.initial()
+            with np.errstate(all="ignore"):
+                self.layout.hessp(w, np.ones_like(w))
+        # the stop messages' number format compiles a regular expression once
+        outcome("tol", decrease=1.0, tol=1.0)
+        return time.perf_counter() - start
 
     @property
     def method(self) -> str:
@@ -136,6 +179,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         compile_s = prep.compile_s
     spec = prep.problem
     opts = spec.solver
+    requested = method or opts.method
     method = prep.resolve(method) if method else prep.method
     line_search = line_search or opts.line_search
     layout = prep.layout
@@ -145,11 +189,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
     if bounds is not None:
         w0 = np.clip(w0, *bounds)
 
-    if method == "ddp" and ddp.applicable(layout) is None and \
-            getattr(layout, "_stagewise", None) is None:
-        start = time.perf_counter()
-        ddp.stagewise_for(layout)
-        compile_s += time.perf_counter() - start
+    compile_s += prep.warm(method)  # 0 when prepare() or an earlier solve did it
     member = getattr(prep.backend, "member", None)  # a lock-step batch (backends/lockstep.py)
     with member() if member is not None else nullcontext():
         solve_start = time.perf_counter()
@@ -168,15 +208,26 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                        memory=opts.memory if memory is None else memory,
                        bounds=bounds, fun_only=layout.cost,
                        hessp=layout.hessp if method == "newton-cg" else None)
+            second = None
             if continuation is None:
                 continuation = _stages(prep, method, init)
+                second = _second_path(prep, method, requested, init, continuation)
             stages = list(continuation)  # max_iter bounds all stages together
             opt, history, nit = _continue(layout, w0, stages, run, callback)
+            other = None
+            if second is not None and opt.status != 3:
+                other = _continue(layout, w0, second, run, _offset(callback, nit))
+                if other[0].status != 3 and other[0].fun < opt.fun - \
+                        BETTER * max(abs(opt.fun), 1.0):
+                    (opt, history, nit), other, stages = other, (opt, history, nit), second
             w = opt.x
             status, success, message = int(opt.status), bool(opt.success), str(opt.message)
             if stages:
                 message += " (after penalty continuation over " + ", ".join(
                     f"{f:g}" for f in stages) + ")"
+            if other is not None:
+                message += (f"; the other continuation path ended at J = {other[0].fun:.9g} "
+                            f"in {other[2]} iterations")
             gnorm = float(opt.gradient_norm)
         solve_s = time.perf_counter() - solve_start
 
@@ -269,6 +320,45 @@ def _stages(prep: Prepared, method: str, init: Any) -> list[float]:
     if method == "ddp" and "continuation" not in opts.model_fields_set and prep.quadratic:
         return []
     return list(opts.continuation)
+
+
+#: The default method's second continuation path (see :func:`_second_path`).
+SECOND_PATH = [1e-2]
+#: A second path's J must be below the first's by this (relative) to be taken.
+BETTER = 1e-9
+
+
+def _second_path(prep: Prepared, method: str, requested: str, init: Any,
+                 stages: list[float]) -> list[float] | None:
+    """The default method's second continuation path, or None for none.
+
+    Penalty continuation picks a basin: on a problem with several local
+    minima (the rover with other parameters or weights, measured by
+    ``bench/robustness.py``) the weak first stage of one schedule can settle
+    on a motion that the stagewise Newton steps, with their feedback
+    rollouts, never leave, while another schedule reaches a much lower J.
+    So ``method = "auto"`` runs ddp along a second schedule from the same
+    start and keeps the lower J: one stage at 1e-2 (or none, where that is
+    the first schedule).  A ddp solve costs a few tens of iterations, far
+    less than the L-BFGS solve a switch of method would cost.  Not on a
+    warm start, a given ``continuation``, or an exactly quadratic J (one
+    minimum, reached by one Newton step).
+    """
+    if requested != "auto" or method != "ddp" or init is not None or prep.quadratic:
+        return None
+    second = list(SECOND_PATH) if list(stages) != SECOND_PATH else []
+    return second
+
+
+def _offset(callback, nit: int):
+    """``callback`` with the iterations of an earlier path added to ``nit``."""
+    if callback is None:
+        return None
+
+    def shifted(state):
+        state["nit"] = nit + state.nit
+        callback(state)
+    return shifted
 
 
 def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, callback):
