@@ -263,10 +263,60 @@ class Layout:
             gv = gnode
         gz = gT[self.free]
         if self.horizon is not None:
-            # dT/dz = I - 11ᵀ/k on the free durations, 0 on those at a bound.
-            _, free = self.project(self._z(w))
+            # dT/dz = I - 11ᵀ/k on the durations that share the horizon's
+            # multiplier, 0 on those held at a bound.
+            free = self.sharing(self._z(w), gz)
             gz = np.where(free, gz - (gz[free].mean() if free.any() else 0.0), 0.0)
         return np.concatenate([gv.reshape(-1), gz])
+
+    def sharing(self, z: np.ndarray, gz: np.ndarray) -> np.ndarray:
+        """The durations that move with z under the horizon, given dJ/dT.
+
+        Where a duration only touches its bound, P(z) has a one-sided
+        derivative: it moves with z as long as the shift of the others does
+        not push it out.  Which side descent sees depends on the gradient: a
+        duration stays on its bound when its reduced gradient gz_i - λ
+        points out of the box, λ the horizon's multiplier, and then λ is the
+        mean over the others only.  (The mean over all durations makes the
+        projected gradient point where the projection cancels it, and a
+        line search fails at a minimum.)  The free set is that of the
+        steepest descent direction on the tangent cone, d = Π(-gz) over
+        {Σ d = 0, d_i >= 0 on a lower bound, d_i <= 0 on an upper one}: d
+        is clip(λ - gz, l, u) with λ making the sum 0, the projection of
+        :func:`project_durations` with a zero total.
+
+        Parameters
+        ----------
+        z : ndarray, shape (nz,)
+            Duration variables.
+        gz : ndarray, shape (nz,)
+            dJ/dT of the optimised durations.
+
+        Returns
+        -------
+        ndarray of bool, shape (nz,)
+            Where dT/dz = I - 11ᵀ/k (k their number); 0 elsewhere.
+        """
+        T, free = self.project(z)
+        total, lo, hi = self._share
+        slack = 1e-12 * max(1.0, total)
+        at_lo = free & (T <= lo + slack)
+        at_hi = free & (T >= hi - slack)
+        if not (at_lo.any() or at_hi.any()):
+            return free
+        gr = np.real(np.asarray(gz))  # a complex step keeps the real point's set
+        if not np.isfinite(gr).all():
+            return free
+        # Finite stand-ins for the unbounded sides: |d_i| <= 2 max|gz| at the root.
+        big = 4.0 * float(np.max(np.abs(gr[free]))) + 1.0
+        lower = np.where(at_lo, 0.0, -big)[free]
+        upper = np.where(at_hi, 0.0, big)[free]
+        _, inside = project_durations(-gr[free], 0.0, lower, upper)
+        held = np.zeros_like(free)
+        d_free = np.flatnonzero(free)
+        # a component clipped to its cone bound 0 is held; one at ±big cannot be
+        held[d_free] = ~inside & (at_lo | at_hi)[free]
+        return free & ~held
 
     def _flat(self, w: np.ndarray):
         """(inputs of all phases as one (K, m) array, durations), for a compiled
