@@ -10,7 +10,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult
 
 from ..errors import ProblemError
-from .base import OPTIONS, OUTCOMES, Method, run
+from .base import OPTIONS, OUTCOMES, STOPS, Method, StopRule, run
 from .bounds import Box
 from .cg import ConjugateGradient
 from .lbfgs import LBFGS
@@ -33,13 +33,14 @@ LINE_SEARCHES: dict[str, type[LineSearch]] = {
     "brent": Brent,
 }
 
-__all__ = ["LINE_SEARCHES", "METHODS", "OPTIONS", "OUTCOMES", "Box", "minimize"]
+__all__ = ["LINE_SEARCHES", "METHODS", "OPTIONS", "OUTCOMES", "STOPS", "Box", "StopRule",
+           "minimize"]
 
 
 def minimize(fun, x0, *, method: str = "lbfgs", line_search: str = "wolfe",
              max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
              bounds=None, memory: int = 30, callback=None, fun_only=None, hessp=None,
-             options: dict | None = None) -> OptimizeResult:
+             options: dict | None = None, stop: str = "stationary") -> OptimizeResult:
     """Minimise a smooth cost from its value and gradient, within optional bounds.
 
     Parameters
@@ -59,11 +60,12 @@ def minimize(fun, x0, *, method: str = "lbfgs", line_search: str = "wolfe",
     max_iter : int
         Most iterations (accepted steps).
     tol : float
-        Stop with success when one step lowers the cost by less than ``tol``
-        (absolute; ``J_k - J_{k+1} < tol``).
+        With ``stop = "decrease"``: stop with success when a step lowers the
+        cost by less than ``tol`` (absolute; ``0 <= J_k - J_{k+1} < tol``).
     gtol : float
         Stop with success when the projected gradient's inf-norm is below
-        ``gtol`` (tested at ``x0`` too).
+        ``gtol x max(1, its inf-norm at x0)`` (``stop = "stationary"``) or
+        below ``gtol`` (``stop = "decrease"``); tested at ``x0`` too.
     bounds : tuple of array_like, optional
         ``(lb, ub)`` shaped like ``x0`` (or scalars); ``±inf`` allowed.  Every
         iterate stays inside the box.
@@ -80,6 +82,11 @@ def minimize(fun, x0, *, method: str = "lbfgs", line_search: str = "wolfe",
         ``hessp(x, p) -> H p``, Hessian times a vector (for "newton-cg").
     options : dict, optional
         Tuning, see :data:`mpdopt_cli.optimize.base.OPTIONS`.
+    stop : {"stationary", "decrease"}
+        The stop tests (:class:`~mpdopt_cli.optimize.base.StopRule`):
+        first-order stationarity at the scale of the start (also where the
+        decrease left is below the round-off of J), or the source paper's
+        decrease test ``tol`` beside ``gtol``.
 
     Returns
     -------
@@ -102,6 +109,7 @@ def minimize(fun, x0, *, method: str = "lbfgs", line_search: str = "wolfe",
     """
     method_cls = _lookup(METHODS, method, "method")
     search_cls = _lookup(LINE_SEARCHES, line_search, "line_search")
+    _lookup(dict.fromkeys(STOPS), stop, "stop")
     opts = _options(options)
     _check_number(max_iter, "max_iter", integer=True)
     _check_number(tol, "tol")
@@ -120,7 +128,8 @@ def minimize(fun, x0, *, method: str = "lbfgs", line_search: str = "wolfe",
     ls = search_cls(c1=float(opts["c1"]), max_iter=int(opts["ls_max_iter"]),
                     rtol=float(opts["brent_rtol"]))
     return run(fun, x0, m, ls, box=box, max_iter=int(max_iter), tol=float(tol),
-               gtol=float(gtol), callback=callback, fun_only=fun_only, options=opts)
+               gtol=float(gtol), callback=callback, fun_only=fun_only, options=opts,
+               stop=stop)
 
 
 def _lookup(table: dict, name, what: str):

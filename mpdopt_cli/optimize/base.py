@@ -7,10 +7,10 @@ what it learns from an accepted step; this module runs the iteration
     a_k = line_search(P(x_k + a d_k))  retried once along steepest descent
     x_{k+1} = P(x_k + a_k d_k)
 
-and stops on ``tol`` (the source paper's test J_k - J_{k+1} < tol), ``gtol``
-(projected-gradient inf-norm), ``max_iter``, a failed line search, a
-callback raising ``StopIteration`` or a ``KeyboardInterrupt``.  Every
-outcome's status and message come from the one table :data:`OUTCOMES`.
+and stops when the point is first-order stationary (:class:`StopRule`),
+on ``max_iter``, a failed line search, a callback raising ``StopIteration``
+or a ``KeyboardInterrupt``.  Every outcome's status and message come from
+the one table :data:`OUTCOMES`.
 """
 
 from __future__ import annotations
@@ -28,11 +28,19 @@ from .linesearch.base import LineSearch, Ray
 #: converged, 1 the iteration limit, 2 a failure, 3 stopped from outside.
 OUTCOMES = {
     "gtol": (0, True, "converged: projected gradient inf-norm {gnorm} < gtol {gtol}"),
+    "gtol_scaled": (0, True, "converged: projected gradient inf-norm {gnorm} < gtol {gtol} "
+                    "x {scale}, its value at the start (J {f}, at the start {f0})"),
     "tol": (0, True, "converged: cost decrease {decrease} < tol {tol}"),
     "stationary": (0, True, "converged: the projected gradient is exactly zero"),
     "roundoff": (0, True, "converged: no further decrease at machine precision"),
+    "roundoff_scaled": (0, True, "converged: no further decrease at machine precision (the "
+                        "decrease left along the projected gradient, about {best}, is below "
+                        "{roundoff} |J| = {limit}; projected gradient inf-norm {gnorm})"),
     "max_iter": (1, False, "not converged in {max_iter} iterations; raise `solver.max_iter` "
-                 "or loosen `solver.tol`"),
+                 "or loosen `solver.gtol`"),
+    "stalled": (2, False, "no progress in the last {count} iterations at iteration {nit} "
+                "(J and the projected gradient inf-norm {gnorm} no longer fall, and the "
+                "decrease left is above round-off); check the gradient"),
     "line_search": (2, False, "line search failed at iteration {nit}, also along steepest "
                     "descent ({reason}; projected gradient inf-norm {gnorm}); check the "
                     "gradient, or loosen `solver.tol`/`solver.gtol`"),
@@ -55,6 +63,61 @@ OPTIONS = {
     "max_cg_iter": None,      # newton-cg inner iterations; None: the number of variables
     "roundoff": 1e-14,        # relative size of a decrease lost to round-off
 }
+
+
+#: Stop tests of :class:`StopRule` (``solver.stop``).
+STOPS = ("stationary", "decrease")
+
+
+class StopRule:
+    """When a run has converged: one place for every method.
+
+    ``stop = "stationary"`` (the default): success means first-order
+    stationary at a stated scale, the projected gradient's inf-norm below
+    ``gtol x max(1, |pg(x0)|_inf)`` -- absolute while the start's gradient
+    is at most 1, relative to it above (so scaling J or the variables does
+    not change when the run stops) -- or, where round-off hides the rest,
+    the decrease still possible below the round-off of J (see
+    :func:`_at_roundoff`).  A small decrease, or a step that raised J, says
+    nothing about stationarity and never stops the run.
+
+    ``stop = "decrease"``: the source paper's test, J_k - J_{k+1} < ``tol``
+    (absolute) after a step that lowered J, beside the absolute gradient
+    test ``gtol``.
+
+    Parameters
+    ----------
+    stop : {"stationary", "decrease"}
+    tol, gtol : float
+        As :func:`mpdopt_cli.optimize.minimize`.
+    f0, gnorm0 : float
+        J and the projected gradient's inf-norm at the start.
+    """
+
+    def __init__(self, stop: str, tol: float, gtol: float, f0: float, gnorm0: float) -> None:
+        if stop not in STOPS:
+            raise ValueError(f"unknown stop test {stop!r}; valid: {', '.join(STOPS)}")
+        self.stop, self.tol, self.gtol, self.f0 = stop, tol, gtol, f0
+        self.scale = max(1.0, gnorm0) if stop == "stationary" else 1.0
+
+    def gradient(self, gnorm: float, f: float):
+        """(outcome key, values) when the gradient test holds, else None."""
+        if gnorm < self.gtol * self.scale:
+            if self.scale > 1.0:
+                return "gtol_scaled", dict(gnorm=gnorm, gtol=float(self.gtol),
+                                           scale=float(self.scale), f=float(f),
+                                           f0=float(self.f0))
+            return "gtol", dict(gnorm=gnorm, gtol=float(self.gtol))
+        if gnorm == 0:  # a gradient of exactly zero stops the run even with gtol = 0
+            return "stationary", {}
+        return None
+
+    def decrease(self, decrease: float):
+        """(outcome key, values) when the paper's decrease test holds, else None."""
+        # tol = 0 leaves the decision to gtol; a rise in J is not convergence
+        if self.stop == "decrease" and self.tol > 0 and 0 <= decrease < self.tol:
+            return "tol", dict(decrease=float(decrease), tol=float(self.tol))
+        return None
 
 
 def _num(v: float) -> str:
@@ -212,7 +275,8 @@ class Method:
 
 
 def run(fun, x0, method: Method, line_search: LineSearch, *, box: Box, max_iter: int,
-        tol: float, gtol: float, callback, fun_only, options: dict) -> OptimizeResult:
+        tol: float, gtol: float, callback, fun_only, options: dict,
+        stop: str = "stationary") -> OptimizeResult:
     """Run the loop; see :func:`mpdopt_cli.optimize.minimize` for the arguments."""
     x0 = np.asarray(x0, dtype=float)
     shape = x0.shape
@@ -244,8 +308,10 @@ def run(fun, x0, method: Method, line_search: LineSearch, *, box: Box, max_iter:
         st.update(f=f, g=g, pg=pg)
         costs.append(f)
         gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
-        if gnorm < gtol or gnorm == 0:
-            return _converged(finish, gnorm, gtol)
+        rule = StopRule(stop, tol, gtol, f, gnorm)
+        done = rule.gradient(gnorm, f)
+        if done:
+            return finish(done[0], **done[1])
         c2 = options["c2"] if options["c2"] is not None else method.wolfe_c2
         prev = None            # (alpha, g.d) of the last accepted step, for N&W 3.60
         curvature = None       # s.y / y.y of the last step: an inverse curvature scale
@@ -265,7 +331,7 @@ def run(fun, x0, method: Method, line_search: LineSearch, *, box: Box, max_iter:
                 ls, ray = _search(obj, box, x, f, g, d, method, line_search, prev, c2, options)
             if not ls.success:
                 if _at_roundoff(f, pg, curvature, options["roundoff"]):
-                    return finish("roundoff")
+                    return _roundoff(finish, f, pg, curvature, options["roundoff"])
                 return finish("line_search", nit=st["nit"], reason=ls.message,
                               gnorm=float(np.max(np.abs(pg))))
             alpha, f_new = ls.alpha, ls.f
@@ -293,25 +359,27 @@ def run(fun, x0, method: Method, line_search: LineSearch, *, box: Box, max_iter:
                                             step=alpha, gradient_norm=gnorm))
                 except StopIteration:
                     return finish("callback")
-            if gnorm < gtol or gnorm == 0:
-                return _converged(finish, gnorm, gtol)
-            if tol > 0 and decrease < tol:  # tol = 0 leaves the decision to gtol
-                return finish("tol", decrease=float(decrease), tol=float(tol))
+            done = rule.gradient(gnorm, f) or rule.decrease(decrease)
+            if done:
+                return finish(done[0], **done[1])
             # Approximate Wolfe steps may leave f flat at round-off while |pg|
-            # still falls; when neither falls any more, nothing is left to gain.
+            # still falls; when neither falls any more, nothing is left to gain
+            # -- a success only where round-off hides the decrease left.
             stalled = stalled + 1 if decrease <= 0 and gnorm >= gnorm_old else 0
             if stalled >= 3:
-                return finish("roundoff")
+                if _at_roundoff(f, pg, curvature, options["roundoff"]):
+                    return _roundoff(finish, f, pg, curvature, options["roundoff"])
+                return finish("stalled", count=stalled, nit=st["nit"], gnorm=gnorm)
         return finish("max_iter", max_iter=max_iter)
     except KeyboardInterrupt:
         return finish("interrupted")
 
 
-def _converged(finish, gnorm: float, gtol: float) -> OptimizeResult:
-    # A gradient of exactly zero stops the run even with gtol = 0.
-    if gnorm < gtol:
-        return finish("gtol", gnorm=gnorm, gtol=float(gtol))
-    return finish("stationary")
+def _roundoff(finish, f, pg, curvature, roundoff) -> OptimizeResult:
+    """The round-off outcome, with the scale it was decided at."""
+    return finish("roundoff_scaled", best=0.5 * curvature * float(pg @ pg),
+                  roundoff=float(roundoff), limit=float(roundoff * abs(f)),
+                  gnorm=float(np.max(np.abs(pg))) if pg.size else 0.0)
 
 
 def _search(obj, box, x, f, g, d, method, line_search, prev, c2, options):

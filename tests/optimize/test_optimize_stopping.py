@@ -20,7 +20,7 @@ def quadratic(n=6, seed=0):
 
 def test_tol_message():
     fun, _, _ = quadratic()
-    res = minimize(fun, np.zeros(6), gtol=0.0, tol=1e-10)
+    res = minimize(fun, np.zeros(6), gtol=0.0, tol=1e-10, stop="decrease")
     assert res.success and res.status == 0
     m = re.fullmatch(r"converged: cost decrease (\S+) < tol 1e-10", res.message)
     assert m, res.message
@@ -31,7 +31,7 @@ def test_tol_message():
 
 def test_gtol_message_and_value():
     fun, _, _ = quadratic()
-    res = minimize(fun, np.zeros(6), gtol=1e-3, tol=0.0)
+    res = minimize(fun, np.zeros(6), gtol=1e-3, tol=0.0, stop="decrease")  # absolute gtol
     assert res.success and res.status == 0
     assert re.fullmatch(r"converged: projected gradient inf-norm \S+ < gtol 0.001", res.message)
     assert res.gradient_norm == np.max(np.abs(fun(res.x)[1])) < 1e-3
@@ -54,7 +54,7 @@ def test_max_iter_message():
     res = minimize(fun, np.zeros(6), method="sd", max_iter=3, tol=0.0, gtol=0.0)
     assert not res.success and res.status == 1 and res.nit == 3
     assert res.message == ("not converged in 3 iterations; raise `solver.max_iter` "
-                           "or loosen `solver.tol`")
+                           "or loosen `solver.gtol`")
 
 
 def test_roundoff_is_convergence():
@@ -62,7 +62,7 @@ def test_roundoff_is_convergence():
     fun, h, b = quadratic()
     res = minimize(fun, np.zeros(6), tol=0.0, gtol=0.0, max_iter=10_000)
     assert res.success and res.status == 0, res.message
-    assert res.message == "converged: no further decrease at machine precision"
+    assert res.message.startswith("converged: no further decrease at machine precision")
     np.testing.assert_allclose(res.x, np.linalg.solve(h, b), rtol=1e-7)
 
 
