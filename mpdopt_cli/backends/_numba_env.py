@@ -32,6 +32,7 @@ import functools
 import hashlib
 import os
 import pickle
+import threading
 
 import numba
 
@@ -39,7 +40,7 @@ from ..cache import cache_dir, unusable
 
 try:  # numba's cache machinery (numba.core.caching, stable since 0.49)
     from numba.core.caching import (CompileResultCacheImpl, FunctionCache,
-                                    IndexDataCacheFile)
+                                    IndexDataCacheFile, NullCache)
 except ImportError:  # pragma: no cover - another numba layout: compile in memory
     FunctionCache = None
 
@@ -94,7 +95,8 @@ if FunctionCache is not None:
 
         def ensure_cache_path(self) -> None:
             os.makedirs(self._cache_path, exist_ok=True)
-            probe = os.path.join(self._cache_path, f".probe-{os.getpid()}")
+            probe = os.path.join(self._cache_path,
+                                 f".probe-{os.getpid()}-{threading.get_ident()}")
             with open(probe, "wb"):
                 pass
             os.unlink(probe)
@@ -182,14 +184,50 @@ if FunctionCache is not None:
                 unusable(f"{type(exc).__name__}: {exc}")
 
 
+    class _LazyCache:
+        """The sealed cache, built at the function's first compile.
+
+        Not at import: the cache folder is then the one in force when the
+        code is needed (``MPDOPT_CACHE_DIR`` may change after the import), and
+        a command that compiles nothing (``schema``) never touches it.
+        """
+
+        def __init__(self, py_func) -> None:
+            self._py_func = py_func
+            self._cache = None
+
+        def _get(self):
+            if self._cache is None:
+                try:
+                    self._cache = _SealedCache(self._py_func)
+                except (RuntimeError, OSError):  # no usable folder, or a module in memory
+                    self._cache = NullCache()
+            return self._cache
+
+        @property
+        def cache_path(self):
+            return self._get().cache_path
+
+        def load_overload(self, sig, target_context):
+            return self._get().load_overload(sig, target_context)
+
+        def save_overload(self, sig, data):
+            self._get().save_overload(sig, data)
+
+        def enable(self):
+            self._get().enable()
+
+        def disable(self):
+            self._get().disable()
+
+        def flush(self):
+            self._get().flush()
+
+
 def _enable_cache(dispatcher) -> None:
-    """Give ``dispatcher`` the sealed on-disk cache, or leave it in memory."""
-    if FunctionCache is None:  # pragma: no cover
-        return
-    try:
-        dispatcher._cache = _SealedCache(dispatcher.py_func)
-    except (RuntimeError, OSError):
-        pass  # no usable folder (noticed by the locator) or an in-memory module
+    """Give ``dispatcher`` the sealed on-disk cache (used from its first compile)."""
+    if FunctionCache is not None:
+        dispatcher._cache = _LazyCache(dispatcher.py_func)
 
 
 def njit(*args, cache: bool = False, **options):

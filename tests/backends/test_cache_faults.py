@@ -138,6 +138,7 @@ def test_unwritable_home_and_install_folder(populated, tmp_path):
                           env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads(proc.stdout)["type"] == "object"
+    assert not _notices(proc.stderr)  # schema compiles nothing: the cache is never touched
     out, err = _solve(env, tmp_path)
     assert out["J"] == reference["J"] and out["status"] == 0
     assert len(_notices(err)) == 1, err
