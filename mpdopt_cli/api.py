@@ -204,7 +204,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
             run = dict(method=method, line_search=line_search,
                        max_iter=opts.max_iter if max_iter is None else max_iter,
                        tol=opts.tol if tol is None else tol,
-                       gtol=opts.gtol if gtol is None else gtol,
+                       gtol=opts.gtol if gtol is None else gtol, stop=opts.stop,
                        memory=opts.memory if memory is None else memory,
                        bounds=bounds, fun_only=layout.cost,
                        hessp=layout.hessp if method == "newton-cg" else None)

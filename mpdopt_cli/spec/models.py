@@ -197,9 +197,14 @@ class Solver(_Table):
     max_iter: int = Field(1000, ge=0, le=MAX_ITER, strict=True, description=(
         f"Iteration limit (0 to {MAX_ITER:,})."))
     tol: float = Field(1e-10, ge=0, allow_inf_nan=False, strict=True, description=(
-        "Stop when J_k - J_{k+1} < tol (the source paper's test); 0 turns it off and leaves the decision to gtol."))
+        'With stop = "decrease": stop when 0 <= J_k - J_{k+1} < tol (the source paper\'s test); '
+        "0 turns it off and leaves the decision to gtol."))
     gtol: float = Field(1e-8, ge=0, allow_inf_nan=False, strict=True, description=(
-        "Stop when the gradient's infinity norm < gtol."))
+        "Stop when the (projected) gradient's infinity norm < gtol (with stop = "
+        '"stationary": gtol x max(1, its norm at the start)).'))
+    stop: Literal["stationary", "decrease"] = Field("stationary", description=(
+        '"stationary": converged means first-order stationary (gtol, relative to the start, '
+        'or no decrease left above round-off); "decrease": also the paper\'s test on tol.'))
     memory: int = Field(30, ge=1, le=MAX_MEMORY, strict=True, description=(
         f"L-BFGS memory: the number of correction pairs kept (1 to {MAX_MEMORY:,})."))
     backend: Literal["auto", "numpy", "numba"] = Field("auto", description=(

@@ -6,7 +6,12 @@ import sympy as sp
 
 from .codegen import as_expr
 from .compile import explicit_rhs
+from .functions import RealAbs, RealSign
 from .model import SymbolicModel
+
+#: Functions whose derivatives are only piecewise defined: a J that holds
+#: one is not a quadratic, whatever its second derivatives (zero) say.
+_KINKED = (RealAbs, RealSign)
 
 
 def linear_quadratic(model: SymbolicModel) -> bool:
@@ -17,7 +22,7 @@ def linear_quadratic(model: SymbolicModel) -> bool:
     constant Hessian in (x, u), and no duration is optimised: RK4 of an
     affine system is affine in (x_k, u_k), so J(U) is a quadratic and one
     Newton step reaches its minimum at any penalty weight.  Time may enter
-    anywhere.
+    anywhere.  A kinked function (``abs``) anywhere rules it out.
     """
     v = list(model.x) + list(model.u)
     names = set(v)
@@ -27,6 +32,9 @@ def linear_quadratic(model: SymbolicModel) -> bool:
 
     for ph in model.phases:
         if ph.optimize_duration:
+            return False
+        exprs = [as_expr(e) for e in [*explicit_rhs(ph), *ph.residual, ph.running, ph.point]]
+        if any(e.has(*_KINKED) for e in exprs):
             return False
         first = [sp.diff(e, a) for e in list(explicit_rhs(ph)) + list(ph.residual) for a in v]
         if any(depends(d) for d in first):

@@ -38,6 +38,8 @@ def _model(dynamics=None, running=None, residual=None, mass=None, **phase):
     ({"running": "x**4"}, False),                                   # non-quadratic cost
     ({"residual": ["x**2 - 1", "v"]}, False),                       # non-affine residual
     ({"optimize_duration": True, "duration_bounds": [0.5, 2.0]}, False),
+    ({"running": "abs(u)"}, False),                                 # kinked: zero Hessian, not quadratic
+    ({"residual": ["abs(x - 1)", "v"]}, False),                     # kinked residual
 ])
 def test_linear_quadratic(kwargs, expected):
     assert linear_quadratic(_model(**kwargs)) is expected
