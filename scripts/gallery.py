@@ -4,7 +4,9 @@ Solves every ``problems/*.toml`` with the installed ``mpdopt`` command,
 copies its ``states.png`` and ``controls.png`` (and the animation of the
 examples listed in ``ANIMATED``) into ``docs/gallery/``, prints a markdown
 table of the measured results and writes it into ``problems/README.md``
-between the ``<!-- results:start -->`` and ``<!-- results:end -->`` markers.
+between the ``<!-- results:start -->`` and ``<!-- results:end -->`` markers
+(the table of ``scripts/problems_table.py``, which writes it without the
+figures).
 
 Run from anywhere::
 
@@ -18,23 +20,20 @@ table in ``problems/README.md`` is rewritten only by a run over all of them.
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
-import os
-import platform
-import re
 import shutil
-import subprocess
 import sys
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-PROBLEMS = ROOT / "problems"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+# The table has one writer, whose deterministic columns the tests check.
+from problems_table import (END, PROBLEMS, PROBLEMS_README, ROOT, START,  # noqa: E402,F401
+                            Outcome, describe, descriptions_of, header_line,
+                            mpdopt_command, problem_files, replace_between_markers,
+                            table)
+from problems_table import solve as solve_into  # noqa: E402
+
 GALLERY = ROOT / "docs" / "gallery"
-PROBLEMS_README = PROBLEMS / "README.md"
-START, END = "<!-- results:start -->", "<!-- results:end -->"
 
 #: Examples whose ``animation.gif`` is copied too (if small enough).
 ANIMATED = ("rover-upright-smooth",)
@@ -42,85 +41,6 @@ ANIMATED = ("rover-upright-smooth",)
 MAX_GIF_BYTES = 1_500_000
 #: The figures every results folder has.
 FIGURES = ("states.png", "controls.png")
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """What one solve measured.
-
-    Attributes
-    ----------
-    stem : str
-        The problem file's name without ``.toml``.
-    cost : float or None
-        The final cost J; None when the solve failed.
-    iterations : int or None
-        Optimiser iterations.
-    converged : bool
-        Whether the optimiser reported convergence.
-    wall_s : float or None
-        Wall time of the whole command as ``summary.json`` gives it, s
-        (loading, compiling or loading the cached backend, solving, writing).
-    solve_s : float or None
-        The optimisation alone, s.
-    message : str
-        The optimiser's message, or the error of a failed run.
-    """
-
-    stem: str
-    cost: float | None
-    iterations: int | None
-    converged: bool
-    wall_s: float | None
-    solve_s: float | None
-    message: str
-
-
-def mpdopt_command() -> list[str]:
-    """Return the command that runs the installed ``mpdopt`` CLI.
-
-    Returns
-    -------
-    list of str
-        The ``mpdopt`` next to this interpreter, else the repository's
-        ``.venv``, else the one on ``PATH``.
-    """
-    for candidate in (
-        Path(sys.executable).with_name("mpdopt"),
-        ROOT / ".venv" / "bin" / "mpdopt",
-    ):
-        if candidate.is_file():
-            return [str(candidate)]
-    found = shutil.which("mpdopt")
-    if found is None:
-        raise SystemExit("`mpdopt` not found: install the package (make install)")
-    return [found]
-
-
-def describe(readme: str) -> dict[str, str]:
-    """Read the "what it shows" column of the descriptive table.
-
-    Parameters
-    ----------
-    readme : str
-        The text of ``problems/README.md``.
-
-    Returns
-    -------
-    dict
-        Problem stem to its description, for every row of the form
-        ``| `stem.toml` | what it shows | source |``.
-    """
-    rows = re.findall(r"^\|\s*`([^`]+)\.toml`\s*\|\s*([^|]+?)\s*\|", readme, re.M)
-    return dict(rows)
-
-
-def header_line(path: Path) -> str:
-    """Return the first comment line of a problem file (its title)."""
-    for line in path.read_text(encoding="utf-8").splitlines():
-        if line.startswith("#"):
-            return line.lstrip("# ").strip()
-    return ""
 
 
 def solve(command: list[str], path: Path, workdir: Path) -> tuple[Outcome, Path]:
@@ -143,32 +63,7 @@ def solve(command: list[str], path: Path, workdir: Path) -> tuple[Outcome, Path]
         The results folder.
     """
     out = workdir / path.stem
-    proc = subprocess.run(
-        [*command, "solve", str(path), "--out", str(out), "--quiet", "--json"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        check=False,
-    )
-    try:
-        summary = json.loads(proc.stdout)
-    except json.JSONDecodeError:
-        summary = {}
-    if proc.returncode != 0 or "cost" not in summary:
-        message = summary.get("message") or proc.stderr.strip().splitlines()[-1:]
-        return Outcome(path.stem, None, None, False, None, None, str(message)), out
-    return (
-        Outcome(
-            stem=path.stem,
-            cost=float(summary["cost"]),
-            iterations=int(summary["iterations"]),
-            converged=bool(summary["converged"]),
-            wall_s=float(summary["wall_time_s"]),
-            solve_s=float(summary.get("timings", {}).get("solve_s", float("nan"))),
-            message=str(summary.get("message", "")),
-        ),
-        out,
-    )
+    return solve_into(command, path, out), out
 
 
 def copy_figures(outcome: Outcome, results: Path) -> list[Path]:
@@ -203,70 +98,6 @@ def copy_figures(outcome: Outcome, results: Path) -> list[Path]:
     return written
 
 
-def table(outcomes: list[Outcome], descriptions: dict[str, str]) -> str:
-    """Format the measured results as a markdown table.
-
-    Parameters
-    ----------
-    outcomes : list of Outcome
-        One per problem file.
-    descriptions : dict
-        Problem stem to "what it shows".
-
-    Returns
-    -------
-    str
-        The table, with a header row, and a line on where it was measured.
-    """
-    lines = [
-        "| file | what it shows | J | iterations | wall time (s) | solve (s) | converged |",
-        "|---|---|---:|---:|---:|---:|---|",
-    ]
-    for o in outcomes:
-        what = descriptions.get(o.stem, "")
-        if o.cost is None:
-            lines.append(f"| `{o.stem}.toml` | {what} | failed: {o.message} | | | | no |")
-            continue
-        lines.append(
-            f"| `{o.stem}.toml` | {what} | {o.cost:.8g} | {o.iterations} "
-            f"| {o.wall_s:.1f} | {o.solve_s:.2f} | {'yes' if o.converged else 'no'} |"
-        )
-    when = datetime.date.today().isoformat()
-    lines += [
-        "",
-        f"Measured {when} with default settings, {os.cpu_count()} cores, "
-        f"{platform.python_implementation()} {platform.python_version()}. Wall time "
-        "is the whole command (loading the cached numba backend, solving, writing "
-        "the figures); solve is the optimisation alone. Regenerate with "
-        "`.venv/bin/python scripts/gallery.py`.",
-    ]
-    return "\n".join(lines)
-
-
-def replace_between_markers(text: str, body: str) -> str:
-    """Put ``body`` between the results markers of ``text``.
-
-    Parameters
-    ----------
-    text : str
-        The README's text.
-    body : str
-        The new text between the markers.
-
-    Returns
-    -------
-    str
-        ``text`` with the markers' content replaced; with a "Measured
-        results" section appended when the markers are missing.
-    """
-    block = f"{START}\n{body}\n{END}"
-    if START in text and END in text:
-        head, rest = text.split(START, 1)
-        _, tail = rest.split(END, 1)
-        return head + block + tail
-    return text.rstrip("\n") + "\n\n## Measured results\n\n" + block + "\n"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Solve the examples, copy their figures and write the results table.
 
@@ -283,15 +114,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("stems", nargs="*", help="problem names (default: all)")
     args = parser.parse_args(argv)
-    files = sorted(PROBLEMS.glob("*.toml"))
-    if args.stems:
-        unknown = set(args.stems) - {f.stem for f in files}
-        if unknown:
-            raise SystemExit(f"unknown problems: {', '.join(sorted(unknown))}")
-        files = [f for f in files if f.stem in args.stems]
+    files = problem_files(args.stems)
     GALLERY.mkdir(parents=True, exist_ok=True)
     readme = PROBLEMS_README.read_text(encoding="utf-8")
-    descriptions = {f.stem: header_line(f) for f in files} | describe(readme)
+    descriptions = descriptions_of(files, readme)
     command = mpdopt_command()
     outcomes = []
     with tempfile.TemporaryDirectory(prefix="mpdopt-gallery-") as tmp:

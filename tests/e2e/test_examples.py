@@ -4,6 +4,10 @@ Each run's trajectory.csv is read back and its controls re-integrated with
 the reference (numpy) backend, independent of the compiled backend that
 solved it: the states must match the CSV and the cost summary.json's J, to
 1e-9 relative (both are the same RK4 in float64; the CSV holds 17 digits).
+
+The results folders are kept under the session's base temporary folder,
+``examples/<stem>``, where tests/problems/test_problems_table.py reads the
+same summary.json instead of solving every example a second time.
 """
 
 import csv
@@ -42,14 +46,16 @@ def read_csv(path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", PROBLEMS, ids=[p.stem for p in PROBLEMS])
-def test_example_solves_and_reintegrates(path, tmp_path):
-    run_mpdopt("solve", path, "--out", tmp_path / "res", "--quiet", cwd=tmp_path)
-    summary = json.loads((tmp_path / "res" / "summary.json").read_text())
+def test_example_solves_and_reintegrates(path, tmp_path, tmp_path_factory):
+    res = tmp_path_factory.getbasetemp() / "examples" / path.stem
+    res.parent.mkdir(exist_ok=True)
+    run_mpdopt("solve", path, "--out", res, "--quiet", cwd=tmp_path)
+    summary = json.loads((res / "summary.json").read_text())
     assert summary["converged"] is True
     for name in ("cost.png", "states.png", "controls.png"):
-        assert (tmp_path / "res" / name).stat().st_size > 1000
+        assert (res / name).stat().st_size > 1000
 
-    header, rows = read_csv(tmp_path / "res" / "trajectory.csv")
+    header, rows = read_csv(res / "trajectory.csv")
     problem = load_problem(path)
     states, controls = problem.states, problem.controls
     smoothing = problem.smoothing_enabled
