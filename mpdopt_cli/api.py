@@ -24,7 +24,6 @@ from .backends import Layout, make_backend
 from .backends.riccati import shifted_newton_step
 from .errors import ProblemError
 from .optimize import ddp, lbfgs, minimize
-from .optimize.base import outcome
 from .result import PhaseResult, Result
 from .spec import Problem, load_problem
 from .symbolic import build_model, compile_model
@@ -106,8 +105,6 @@ class Prepared:
             w = self.layout.initial()
             with np.errstate(all="ignore"):
                 self.layout.hessp(w, np.ones_like(w))
-        # the stop messages' number format compiles a regular expression once
-        outcome("tol", decrease=1.0, tol=1.0)
         return time.perf_counter() - start
 
     @property

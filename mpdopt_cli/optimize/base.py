@@ -120,9 +120,13 @@ class StopRule:
         return None
 
 
+#: A number's exponent without its leading zeros (1e-05 -> 1e-5), compiled at import.
+_EXPONENT = re.compile(r"e([+-])0*(\d)")
+
+
 def _num(v: float) -> str:
     """Short scientific form: ``3.1e-11``, ``1e-10`` (no padded exponent)."""
-    return re.sub(r"e([+-])0*(\d)", r"e\1\2", f"{v:.2g}")
+    return _EXPONENT.sub(r"e\1\2", f"{v:.2g}")
 
 
 def outcome(key: str, **values) -> tuple[int, bool, str]:
