@@ -114,7 +114,7 @@ def batch(paths: Annotated[list[Path], typer.Argument(
               metavar="SECONDS",
               help="Time limit of each run (default: none). A run past it is a failed "
                    "run, 'timed out after N s', and the others go on: it is stopped as "
-                   "Ctrl-C would stop it (its best iterate is written) and killed 10 s "
+                   "Ctrl-C would stop it (its best iterate is written) and killed 60 s "
                    "later if it has not stopped. With --backend numpy (threads) a run is "
                    "stopped at its next sweep only, so the time before its first sweep "
                    "(reading and compiling) is not limited. Not with --dask.")] = None,

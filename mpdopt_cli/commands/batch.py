@@ -5,6 +5,13 @@ own results folder ``DIR/<name>``; ``--sweep KEY=V1,V2`` solves one file once
 per combination of values.  The outcome of every run goes to ``DIR/batch.csv``
 and ``DIR/batch.json`` and, with ``--junit``, to a JUnit XML file for CI.
 
+Every output path is checked before the first run (bad input, exit 2): the
+tables and the JUnit report are written only after all the runs, and a
+batch must not lose them then.  Run folders are never named like the tables
+or the report.  ``--timeout SECONDS`` limits each run (see
+:mod:`~mpdopt_cli.commands.batch_runner` for what it means in each mode); a
+run past it is a failed run, "timed out after N s".
+
 Exit code: 130 when interrupted, else 2 when any run was bad input, else 1
 when any run failed, did not converge or crashed, else 0.
 """
@@ -13,10 +20,14 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import itertools
 import json
+import math
+import os
 import re
 import time
+import uuid
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,8 +36,8 @@ from typing import Any
 import typer
 
 from ..console import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, err,
-                       error_boundary)
-from ..errors import ProblemError
+                       error_boundary, printable)
+from ..errors import MpdoptError, ProblemError
 from ..spec.overrides import parse_key, parse_value
 from .batch_runner import (STATUSES, RunOptions, RunSpec, default_jobs, import_dask,
                            run_dask, run_local, run_lockstep)
@@ -35,6 +46,13 @@ SUFFIXES = (".toml", ".yaml", ".yml")
 #: Characters kept in a run's folder name; any other run of characters becomes "_".
 _UNSAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
 _MAX_NAME = 120
+#: Names Windows reserves for devices, whatever the extension.
+_DEVICES = {"con", "prn", "aux", "nul", *(f"com{k}" for k in range(1, 10)),
+            *(f"lpt{k}" for k in range(1, 10))}
+TABLE_NAMES = ("batch.csv", "batch.json")
+#: Characters XML 1.0 cannot hold, even escaped (C0 controls but tab, line
+#: feed and carriage return; surrogates; U+FFFE and U+FFFF).
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
 _FAILURES = ("not-converged", "failed")
 _ERRORS = ("bad-input", "error")
 COLUMNS = ("file", "name", "status", "cost", "iterations", "wall_time_s", "folder",
@@ -124,6 +142,8 @@ def parse_sweeps(items: Sequence[str]) -> list[tuple[str, list[str]]]:
 def safe_name(text: str) -> str:
     """``text`` made safe as a folder name on every system."""
     name = _UNSAFE.sub("_", text).strip("._") or "run"
+    if name.split(".")[0].lower() in _DEVICES:
+        name = f"{name}_"
     if len(name) > _MAX_NAME:
         digest = hashlib.sha1(text.encode()).hexdigest()[:10]
         name = f"{name[:_MAX_NAME - 11]}-{digest}"
@@ -131,12 +151,14 @@ def safe_name(text: str) -> str:
 
 
 def plan_runs(files: Sequence[Path], out: Path, overrides: Sequence[str] = (),
-              sweeps: Sequence[tuple[str, list[str]]] = ()) -> list[RunSpec]:
+              sweeps: Sequence[tuple[str, list[str]]] = (),
+              reserved: Sequence[str] = TABLE_NAMES) -> list[RunSpec]:
     """One :class:`RunSpec` per file, or per combination of swept values.
 
     A run is named by the file's stem, with sweeps followed by
-    ``__KEY=VALUE`` for each swept key (made safe); names that clash get
-    ``-2``, ``-3``, ...
+    ``__KEY=VALUE`` for each swept key (made safe); names that clash with
+    each other or with a ``reserved`` name (the tables, the JUnit report
+    when it goes into ``out``) get ``-2``, ``-3``, ...
 
     Raises
     ------
@@ -149,7 +171,7 @@ def plan_runs(files: Sequence[Path], out: Path, overrides: Sequence[str] = (),
                            hint="run one batch per file, or drop --sweep")
     grid = list(itertools.product(*(values for _, values in sweeps))) if sweeps else [()]
     keys = [key for key, _ in sweeps]
-    runs, taken = [], set()
+    runs, taken = [], {name.lower() for name in reserved}
     for file in files:
         for combo in grid:
             sweep = dict(zip(keys, combo))
@@ -183,19 +205,94 @@ def batch_exit_code(records: Sequence[dict[str, Any]]) -> int:
 
 def write_tables(records: Sequence[dict[str, Any]], out: Path, sweep_keys: Sequence[str],
                  *, wall_time_s: float) -> None:
-    """``out/batch.csv`` (one column per swept key) and ``out/batch.json``."""
+    """``out/batch.csv`` (one column per swept key) and ``out/batch.json``.
+
+    Each is written whole through a temporary file, so an old table is
+    replaced only by a complete new one.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "batch.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow([*COLUMNS, *sweep_keys])
-        for r in records:
-            writer.writerow([_cell(r[c]) for c in COLUMNS]
-                            + [r["sweep"].get(k, "") for k in sweep_keys])
+    buffer = io.StringIO(newline="")
+    writer = csv.writer(buffer)
+    writer.writerow([*COLUMNS, *sweep_keys])
+    for r in records:
+        writer.writerow([_cell(r[c]) for c in COLUMNS]
+                        + [r["sweep"].get(k, "") for k in sweep_keys])
     doc = {"runs": [{**r, "sweep": {k: parse_value(v) for k, v in r["sweep"].items()}}
                     for r in records],
            "counts": {s: sum(r["status"] == s for r in records) for s in STATUSES},
            "exit_code": batch_exit_code(records), "wall_time_s": wall_time_s}
-    (out / "batch.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    _write_whole(out / "batch.csv", buffer.getvalue().encode("utf-8"))
+    _write_whole(out / "batch.json",
+                 (json.dumps(doc, indent=2, default=str) + "\n").encode("utf-8"))
+
+
+def _write_whole(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def check_outputs(out: Path, junit: Path | None) -> list[str]:
+    """Check, before any run, that the tables and the report can be written.
+
+    Nothing is created: a batch stopped by bad input leaves no folder behind.
+
+    Returns
+    -------
+    list of str
+        The names no run folder may take: the tables and, when the JUnit
+        report goes into ``out`` or a folder below it, the first part of its
+        path there.
+
+    Raises
+    ------
+    ProblemError
+        ``path="--out"`` or ``"--junit"``: a file where a folder is needed or
+        the reverse, a folder that cannot be created or written, a report
+        that would overwrite a table.
+    """
+    _writable_folder(out, "--out")
+    for name in TABLE_NAMES:
+        if (out / name).is_dir():
+            raise ProblemError(f"'{out / name}' is a folder; the batch writes its table "
+                               "there", path="--out", hint="remove it or choose another --out")
+    reserved = list(TABLE_NAMES)
+    if junit is None:
+        return reserved
+    if junit.is_dir():
+        raise ProblemError(f"'{junit}' is a folder; --junit names the report file",
+                           path="--junit", hint=f"for example --junit {junit / 'junit.xml'}")
+    if junit.exists() and not os.access(junit, os.W_OK):
+        raise ProblemError(f"cannot write '{junit}' (permission denied)", path="--junit")
+    _writable_folder(junit.parent, "--junit")
+    try:
+        inside = junit.resolve().relative_to(out.resolve()).parts
+    except ValueError:
+        inside = ()
+    if len(inside) == 1 and inside[0].lower() in TABLE_NAMES:
+        raise ProblemError(f"'{junit}' is the batch's own table", path="--junit",
+                           hint="name another file, for example junit.xml")
+    if inside:
+        reserved.append(inside[0])
+    return reserved
+
+
+def _writable_folder(folder: Path, option: str) -> None:
+    """``folder`` is a writable folder, or can be made one (nothing is created)."""
+    if folder.exists() and not folder.is_dir():
+        raise ProblemError(f"'{folder}' exists and is not a folder", path=option)
+    existing = folder.absolute()
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ProblemError(f"cannot create the folder '{folder}': '{existing}' is a file",
+                           path=option)
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ProblemError(f"cannot write into '{existing}' (permission denied)", path=option)
 
 
 def _cell(value: Any) -> str:
@@ -214,6 +311,12 @@ def write_junit(records: Sequence[dict[str, Any]], path: Path, *,
     def count(statuses: tuple[str, ...]) -> str:
         return str(sum(r["status"] in statuses for r in records))
 
+    def text(value: Any) -> str:
+        # Names, paths and messages come from files: XML 1.0 cannot hold
+        # every character they may have, so those it cannot are made visible.
+        return _NOT_XML.sub(lambda m: f"\\x{ord(m.group()):02x}" if ord(m.group()) < 0x100
+                            else f"\\u{ord(m.group()):04x}", str(value))
+
     attrs = {"name": "mpdopt", "tests": str(len(records)), "failures": count(_FAILURES),
              "errors": count(_ERRORS), "skipped": count(("interrupted",)),
              "time": f"{wall_time_s:.3f}"}
@@ -222,22 +325,25 @@ def write_junit(records: Sequence[dict[str, Any]], path: Path, *,
         **attrs, "timestamp": time.strftime("%Y-%m-%dT%H:%M:%S")})
     for r in records:
         case = ET.SubElement(suite, "testcase", {
-            "classname": f"mpdopt.{Path(r['file']).stem}", "name": r["name"],
-            "time": f"{r['wall_time_s']:.3f}", "file": r["file"]})
+            "classname": text(f"mpdopt.{Path(r['file']).stem}"), "name": text(r["name"]),
+            "time": f"{r['wall_time_s']:.3f}", "file": text(r["file"])})
         status = "" if r["message"].startswith(r["status"]) else f"{r['status']}: "
-        detail = f"{status}{r['message']}\nresults: {r['folder']}"
+        message = text(r["message"])
+        detail = text(f"{status}{r['message']}\nresults: {r['folder']}")
         if r["status"] in _FAILURES:
-            ET.SubElement(case, "failure", {"message": r["message"],
+            ET.SubElement(case, "failure", {"message": message,
                                             "type": r["status"]}).text = detail
         elif r["status"] in _ERRORS:
-            ET.SubElement(case, "error", {"message": r["message"],
+            ET.SubElement(case, "error", {"message": message,
                                           "type": r["status"]}).text = detail
         elif r["status"] == "interrupted":
-            ET.SubElement(case, "skipped", {"message": r["message"]})
+            ET.SubElement(case, "skipped", {"message": message})
         ET.SubElement(case, "system-out").text = (
             f"cost = {_cell(r['cost'])}, iterations = {_cell(r['iterations'])}\n{detail}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+    buffer = io.BytesIO()
+    ET.ElementTree(root).write(buffer, encoding="utf-8", xml_declaration=True)
+    _write_whole(path, buffer.getvalue())
 
 
 def progress_line(record: dict[str, Any], done: int, total: int) -> str:
@@ -248,33 +354,49 @@ def progress_line(record: dict[str, Any], done: int, total: int) -> str:
             f"{nit:>8}  {record['wall_time_s']:6.2f} s")
     if record["status"] not in ("converged", "not-converged") and record["message"]:
         line += "  " + record["message"].splitlines()[0]
-    return line
+    return printable(line)
 
 
 def run_batch(paths: Sequence[Path], *, out: Path, jobs: int | None = None,
               junit: Path | None = None, sweeps: Sequence[str] = (),
               overrides: Sequence[str] = (), method: str | None = None,
               max_iter: int | None = None, backend: str | None = None,
-              figures: bool = True, dask: str | None = None, quiet: bool = False) -> int:
+              figures: bool = True, dask: str | None = None, quiet: bool = False,
+              timeout: float | None = None) -> int:
     """Everything ``mpdopt batch`` does; returns the exit code.
 
     Raises
     ------
     ProblemError
         Before any run: no problem files, a bad ``--sweep``, ``--jobs`` below
-        1, ``--sweep`` with several files, ``--dask`` without Dask.
+        1, ``--sweep`` with several files, ``--dask`` without Dask or with
+        ``--timeout``, a ``--timeout`` that is not a positive number, an
+        output path that cannot be written (:func:`check_outputs`).
+    MpdoptError
+        When the tables or the report cannot be written after the runs after
+        all (a full disk): the message names what was lost.
     """
     t0 = time.perf_counter()
     if jobs is not None and jobs < 1:
         raise ProblemError(f"must be at least 1, got {jobs}", path="--jobs")
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        raise ProblemError(f"expected a positive number of seconds, got {timeout:g}",
+                           path="--timeout")
+    if timeout is not None and dask is not None:
+        raise ProblemError("is not available with --dask: a run on a cluster worker "
+                           "cannot be stopped from here", path="--timeout",
+                           hint="use the cluster's own limits, or run locally")
     for item in overrides:
         if "=" not in item:
             raise ProblemError(f"expected KEY=VALUE, got '{item}'", file="--set")
     grid = parse_sweeps(sweeps)
-    specs = plan_runs(collect_files(paths), Path(out), overrides, grid)
+    files = collect_files(paths)
     if dask is not None:
         import_dask()  # fail before anything runs
-    options = RunOptions(method=method, max_iter=max_iter, backend=backend, figures=figures)
+    reserved = check_outputs(Path(out), None if junit is None else Path(junit))
+    specs = plan_runs(files, Path(out), overrides, grid, reserved=reserved)
+    options = RunOptions(method=method, max_iter=max_iter, backend=backend, figures=figures,
+                         timeout=timeout)
     done = 0
 
     def on_done(record: dict[str, Any]) -> None:
@@ -291,23 +413,32 @@ def run_batch(paths: Sequence[Path], *, out: Path, jobs: int | None = None,
     else:
         records = run_local(specs, options, jobs or default_jobs(), on_done)
     wall = time.perf_counter() - t0
-    write_tables(records, Path(out), [key for key, _ in grid], wall_time_s=wall)
-    if junit is not None:
-        write_junit(records, Path(junit), wall_time_s=wall)
+    try:
+        write_tables(records, Path(out), [key for key, _ in grid], wall_time_s=wall)
+        if junit is not None:
+            write_junit(records, Path(junit), wall_time_s=wall)
+    except OSError as exc:
+        # The paths were checked before the runs; what fails now (a full
+        # disk, a folder removed meanwhile) is reported with the outcomes,
+        # which would otherwise be lost.
+        lost = "\n".join(progress_line(r, k + 1, len(records)) for k, r in enumerate(records))
+        raise MpdoptError(f"cannot write the batch's tables: {exc}\n{lost}") from exc
     if not quiet:
         counts = ", ".join(f"{sum(r['status'] == s for r in records)} {s}" for s in STATUSES
                            if any(r["status"] == s for r in records))
-        err.print(f"{len(records)} runs in {wall:.1f} s: {counts}; "
-                  f"table in {Path(out) / 'batch.csv'}", markup=False, highlight=False)
+        err.print(printable(f"{len(records)} runs in {wall:.1f} s: {counts}; "
+                            f"table in {Path(out) / 'batch.csv'}"), markup=False,
+                  highlight=False)
     return batch_exit_code(records)
 
 
 def batch_command(paths: list[Path], out: Path, jobs: int | None, junit: Path | None,
                   sweeps: list[str], overrides: list[str], method: str | None,
                   max_iter: int | None, backend: str | None, figures: bool,
-                  dask: str | None, quiet: bool) -> None:
+                  dask: str | None, quiet: bool, timeout: float | None = None) -> None:
     with error_boundary():
         code = run_batch(paths, out=out, jobs=jobs, junit=junit, sweeps=sweeps,
                          overrides=overrides, method=method, max_iter=max_iter,
-                         backend=backend, figures=figures, dask=dask, quiet=quiet)
+                         backend=backend, figures=figures, dask=dask, quiet=quiet,
+                         timeout=timeout)
     raise typer.Exit(code)
