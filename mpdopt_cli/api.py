@@ -320,7 +320,7 @@ def _stages(prep: Prepared, method: str, init: Any) -> list[float]:
 
 
 #: The default method's second continuation path (see :func:`_second_path`).
-SECOND_PATH = [1e-2]
+SECOND_PATH = [1e-2, 1e-1]
 #: A second path's J must be below the first's by this (relative) to be taken.
 BETTER = 1e-9
 
@@ -335,8 +335,9 @@ def _second_path(prep: Prepared, method: str, requested: str, init: Any,
     on a motion that the stagewise Newton steps, with their feedback
     rollouts, never leave, while another schedule reaches a much lower J.
     So ``method = "auto"`` runs ddp along a second schedule from the same
-    start and keeps the lower J: one stage at 1e-2 (or none, where that is
-    the first schedule).  A ddp solve costs a few tens of iterations, far
+    start and keeps the lower J: stages at 1e-2 and 1e-1, a first stage
+    strong enough to keep the constraints' pull (or none, where that is the
+    first schedule).  A ddp solve costs a few tens of iterations, far
     less than the L-BFGS solve a switch of method would cost.  Not on a
     warm start, a given ``continuation``, or an exactly quadratic J (one
     minimum, reached by one Newton step).
