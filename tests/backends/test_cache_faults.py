@@ -80,9 +80,11 @@ def populated(tmp_path_factory):
 
 
 def test_damaged_entries_are_discarded_and_rebuilt(populated, tmp_path):
-    clean, reference = populated
+    _, reference = populated
     cache = tmp_path / "mpdopt"
-    shutil.copytree(clean, cache)
+    # filled here rather than copied from the fixture's: the files to damage
+    # are then surely those the next run reads
+    _solve(_env(MPDOPT_CACHE_DIR=str(cache)), tmp_path)
     index = sorted(cache.glob("**/*.nbi"))
     data = sorted(cache.glob("**/*.nbc"))
     documents = sorted(cache.glob("model_*.json"))
