@@ -324,7 +324,7 @@ class Layout:
         if self.node_controls:
             U, T = self.split(w)
             return np.concatenate(U), T
-        return w[:self.n_controls].reshape(-1, self.m), self._durations(w)
+        return w[:self.n_controls].reshape(sum(self.steps), self.m), self._durations(w)
 
     def fun(self, w: np.ndarray) -> tuple[float, np.ndarray]:
         """(J, ∇J) at w: what the optimisers call."""

@@ -277,11 +277,6 @@ class NumbaBackend(Backend):
         self._x0 = model.x0.astype(float)
         self._p = np.ascontiguousarray(model.p, dtype=float)
         self._time_weight = float(model.symbolic.time_weight)
-        if model.m == 0:
-            # Layout's one-array path for this method reshapes the inputs by
-            # -1, undefined with zero columns: without controls it takes the
-            # per-phase path (evaluate, cost), which has nothing to join anyway.
-            self.cost_and_gradient = None
         self._warm()
         self.compile_time = time.perf_counter() - start
 
