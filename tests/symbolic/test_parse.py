@@ -10,7 +10,7 @@ import pytest
 import sympy as sp
 
 from mpdopt_cli.errors import ProblemError
-from mpdopt_cli.symbolic.functions import CONSTANTS, FUNCTIONS, RESERVED
+from mpdopt_cli.symbolic.functions import CONSTANTS, FUNCTIONS, RESERVED, RealAbs
 from mpdopt_cli.symbolic.parse import MAX_DEPTH, MAX_LENGTH, free_names, parse_expression
 
 x, y, theta, t = sp.symbols("x y theta t", real=True)
@@ -38,7 +38,7 @@ def parse(text, names=NAMES, **kw):
     ("--x", x),
     ("-(x + y)", -x - y),
     ("sqrt(4)", sp.Integer(2)),
-    ("abs(x) + exp(y) * log(theta)", sp.Abs(x) + sp.exp(y) * sp.log(theta)),
+    ("abs(x) + exp(y) * log(theta)", RealAbs(x) + sp.exp(y) * sp.log(theta)),
     ("sin(theta)**2 + cos(theta)**2", sp.sin(theta)**2 + sp.cos(theta)**2),
     ("  x + 1  ", x + 1),
     ("x  # a comment", x),
