@@ -2,8 +2,9 @@
 
 For each problem the phase functions (the numba dialect of
 :mod:`~mpdopt_cli.symbolic.codegen`) and one forward and one adjoint kernel
-per phase are written into one Python module, whose name is the hash of its
-source, in the cache folder (``MPDOPT_CACHE_DIR``, default
+per phase body (phases with the same expressions share theirs) are written
+into one Python module, whose name is the hash of its source, in the cache
+folder (``MPDOPT_CACHE_DIR``, default
 ``~/.cache/mpdopt``); numba compiles it with ``cache=True``, so a second solve
 of the same model loads machine code instead of compiling.
 
@@ -229,14 +230,41 @@ from mpdopt_cli.backends._numba_env import njit
 '''
 
 
+#: The functions of ``_KERNELS``, one of each per phase body.
+KERNEL_NAMES = ("forward_nt", "forward", "backward", "backward_ws")
+
+
+def phase_bodies(model) -> list[int]:
+    """For each phase, the phase whose compiled body it shares (``model.bodies``)."""
+    return list(model.bodies) or list(range(len(model.phases)))
+
+
+def body_aliases(names, bodies: list[int]) -> str:
+    """Source lines that make each repeated phase's ``names`` those of its body.
+
+    A kernel's text depends on its phase only through the phase functions it
+    calls (``rhs_{i}``, ``vjp_{i}``, ...), which a repeated phase shares with
+    its body, so the body's compiled kernel serves it: numba compiles each
+    kernel once however many phases repeat it.
+    """
+    return "".join(f"{name}_{i} = {name}_{j}\n" for i, j in enumerate(bodies) if i != j
+                   for name in names)
+
+
 def module_source(model) -> str:
-    """The whole generated module: phase functions and kernels."""
+    """The whole generated module: phase functions and kernels.
+
+    The kernels are written once per phase body (:func:`phase_bodies`), the
+    phases that repeat a body get aliases of its kernels.
+    """
     funcs = (model.sources["numba"] + "\n\n" + adjoint_source(model)).replace(
         "def ", '@njit(cache=True, error_model="numpy")\ndef ')
+    bodies = phase_bodies(model)
     # n and m as literals: loops of known length unroll (2x faster on small n)
-    kernels = "".join(_KERNELS.format(i=i, n=model.n, m=model.m, step=rk4_step(i, "k", 8))
-                      for i in range(len(model.phases)))
-    return _HEADER + "\n\n" + funcs + "\n" + kernels + "\n\n" + _sweep_source(model)
+    kernels = "".join(_KERNELS.format(i=j, n=model.n, m=model.m, step=rk4_step(j, "k", 8))
+                      for j in sorted(set(bodies)))
+    return (_HEADER + "\n\n" + funcs + "\n" + kernels + "\n" + body_aliases(KERNEL_NAMES, bodies)
+            + "\n\n" + _sweep_source(model))
 
 
 def load_module(model):

@@ -41,7 +41,7 @@ import numpy as np
 from ..cache import import_source
 from ..symbolic.codegen import source_hash
 from ..symbolic.compile import second_order_source
-from .numba_backend import residual_offsets, rk4_step
+from .numba_backend import body_aliases, phase_bodies, residual_offsets, rk4_step
 from .riccati import sized_riccati
 from .stage_kernels import CONGRUENCE, REAL, REFERENCE
 
@@ -57,9 +57,11 @@ def _horizon_source(model) -> str:
                  f"def {name}(X, U, p, T, offs, A, B, H, gu, gx):",
                  "    lam = np.zeros(X.shape[1])"]
         for i in range(P - 1, -1, -1):
+            # the phase index as np.int64: a bare literal would make numba
+            # compile the shared kernel once per index
             data += [f"    a, b = offs[{i}], offs[{i + 1}]",
                      f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, lam, "
-                     "A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b])"]
+                     f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}))"]
         data += ["    return lam", "", ""]
     roll = ['@njit(cache=True, error_model="numpy")',
             "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
@@ -115,10 +117,16 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
     second += "".join(f"\nACT_{name.upper()} = np.array({idx!r}, dtype=np.int64)\n"
                       for name, idx in active.items())
     size = dict(n=model.n, m=model.m, nth=nth)  # literals: loops of known length unroll
-    congruences = "".join(CONGRUENCE.format(name=name, upper=name.upper(), na=len(idx),
-                                            nv=model.n + nth + model.m)
-                          for name, idx in active.items())
-    phases = "".join(REFERENCE.format(i=i, **size) + REAL.format(i=i, **size) for i in range(P))
+    # one kernel per phase body, aliased for the phases that repeat it (their
+    # Hessians share the body's active blocks, so its congruences serve them)
+    bodies = phase_bodies(model)
+    own = sorted(set(bodies))
+    congruences = "".join(CONGRUENCE.format(name=name, upper=name.upper(),
+                                            na=len(active[name]), nv=model.n + nth + model.m)
+                          for j in own for name in (f"hess_{j}", f"point_hess_{j}"))
+    congruences += body_aliases(["_congruence_hess", "_congruence_point_hess"], bodies)
+    phases = "".join(REFERENCE.format(i=j, **size) + REAL.format(i=j, **size) for j in own)
+    phases += "\n" + body_aliases(["stage_data", "stage_real"], bodies)
     return (header + "\n\n" + second + "\n" + congruences + phases + "\n\n"
             + _horizon_source(model))
 

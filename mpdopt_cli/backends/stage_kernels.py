@@ -1,27 +1,32 @@
-"""Per-phase templates of the stagewise kernels (numba source, ``{i}`` the phase).
+"""Per-phase templates of the stagewise kernels (numba source, ``{i}`` the phase body).
 
-:mod:`.numba_stagewise` formats them for every phase of a model into its
-generated module, beside the sweep module's phase functions
-(``forward_{i}``, ``backward_ws_{i}``, ``jac_{i}``, ``point_grad_{i}``) and the
-symbolic second derivatives (``hess_{i}``, ``point_hess_{i}`` on their
-active blocks ``ACT_HESS_{i}``, ``ACT_POINT_HESS_{i}``).
+:mod:`.numba_stagewise` formats them once per phase body of a model (the
+phases with the same expressions share one, :attr:`CompiledModel.bodies`)
+into its generated module; the phase's index ``ip``, which places it on the
+horizon (its start time, its duration's row), is a run-time argument, and
+``{i}`` names only the body's functions that the kernel calls.  They sit
+beside the sweep module's phase functions (``forward_{i}``,
+``backward_ws_{i}``, ``jac_{i}``, ``point_grad_{i}``) and the symbolic second
+derivatives (``hess_{i}``, ``point_hess_{i}`` on their active blocks
+``ACT_HESS_{i}``, ``ACT_POINT_HESS_{i}``).
 
 ``REAL``
     ``stage_real_{i}``: A, B, ∇²H and the duration terms of every step of
-    phase i in one real pass per step (what the method uses).
+    phase ip in one real pass per step (what the method uses).
 ``REFERENCE``
     ``stage_data_{i}``: the same from complex steps through one RK4 step and
     its adjoint per column (the tests' reference).
 ``CONGRUENCE``
     ``_congruence_{name}``: out += D_aᵀ H D_a on the active block of the
-    Hessian ``{name}`` (formatted once per Hessian function).
+    Hessian ``{name}`` (formatted once per Hessian function of a body).
 """
 
 REFERENCE = '''
 @njit(cache=True, error_model="numpy")
-def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx):
+def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx, ip):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
-    # phase durations.  nth: 0, or P when the durations are states of the
+    # phase durations; ip: the phase's index (a run-time input, so that the
+    # phases sharing this body share its compiled code too).  nth: 0, or P when the durations are states of the
     # recursion (directions and rows ordered x, T, u).  lam (n,): the adjoint
     # just after the phase's end, before its point-cost jump; overwritten
     # with the adjoint at the phase's start.
@@ -68,11 +73,11 @@ def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx):
                 uc[0, d - na] += 1j * eps
             # h = T_i / N_i, the step's start t0_i + k h, the phase's end t0_i + T_i
             t0c = 0.0 * Tc[0]
-            for j in range({i}):
+            for j in range(ip):
                 t0c += Tc[j]
-            hc = Tc[{i}] / N
+            hc = Tc[ip] / N
             tk = t0c + k * hc
-            tec = t0c + Tc[{i}]
+            tec = t0c + Tc[ip]
             forward_{i}(xc, uc, pc, tk, hc, Xc, S, Kc, Ls)
             for j in range(n):
                 col = Xc[1, j].imag / eps
@@ -97,11 +102,11 @@ def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx):
             # ∂H_k/∂T_j through h (j = i), the step's start (j <= i) and the end time
             for j in range(nth):
                 g = 0.0 * Tc[0]
-                if j == {i}:
+                if j == ip:
                     g += (hb + k * sb) / N
-                elif j < {i}:
+                elif j < ip:
                     g += sb
-                if j <= {i}:
+                if j <= ip:
                     g += eb
                 gth[j] = g
             for j in range(n):
@@ -122,7 +127,7 @@ def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx):
 '''
 REAL = '''
 @njit(cache=True, error_model="numpy")
-def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
+def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx, ip):
     # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
     # Per step: the RK4 stages forward with their Jacobians, carried as
@@ -143,10 +148,10 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
     nq = n + m + 1
     npar = p.shape[0]
     t0 = 0.0
-    for j in range({i}):
+    for j in range(ip):
         t0 += T[j]
-    h = T[{i}] / N
-    te = t0 + T[{i}]
+    h = T[ip] / N
+    te = t0 + T[ip]
     uc = np.empty((1, m))
     Xs = np.empty((2, n))
     S = np.empty((1, 4, n))
@@ -172,7 +177,7 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
         for s in range(4):
             Ds[s, n + r, na + r] = 1.0
     if nth > 0:  # the end time t0 + T_i
-        for j in range({i} + 1):
+        for j in range(ip + 1):
             DF[n + m, n + j] = 1.0
     tv = np.empty(nv)
     pw = np.empty(npar + n + 1)
@@ -196,11 +201,11 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
                     if s > 0:
                         D[j, b] += c * h * dK[s - 1, j, b]
                 if s > 0 and nth > 0:
-                    D[j, n + {i}] += c * Kc[0, s - 1, j] / N
+                    D[j, n + ip] += c * Kc[0, s - 1, j] / N
             if nth > 0:  # t_s = t0 + (k + c) h
-                for j in range({i}):
+                for j in range(ip):
                     D[n + m, n + j] = 1.0
-                D[n + m, n + {i}] = (k + c) / N
+                D[n + m, n + ip] = (k + c) / N
             Lt[s] = jac_{i}(S[0, s], u, p, tk + c * h, fx[s], fu[s], ft[s], Lx[s], Lu[s])
             for j in range(n):
                 for b in range(nv):
@@ -215,7 +220,7 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
             for b in range(nv):
                 v = (1.0 if b == j else 0.0) + h / 6.0 * (
                     dK[0, j, b] + 2.0 * dK[1, j, b] + 2.0 * dK[2, j, b] + dK[3, j, b])
-                if nth > 0 and b == n + {i}:
+                if nth > 0 and b == n + ip:
                     v += (Kc[0, 0, j] + 2.0 * Kc[0, 1, j] + 2.0 * Kc[0, 2, j]
                           + Kc[0, 3, j]) / (6.0 * N)
                 DF[j, b] = v
@@ -274,11 +279,11 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
         # ∂H_k/∂T_j through h (j = i), the step's start (j < i) and the end time
         for j in range(nth):
             g = 0.0
-            if j == {i}:
+            if j == ip:
                 g += (hbar + k * sbar) / N
-            elif j < {i}:
+            elif j < ip:
                 g += sbar
-            if j <= {i}:
+            if j <= ip:
                 g += eb
             gx[k, n + j] = g
         for a in range(nv):
@@ -312,7 +317,7 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx):
                             acc += c * Xb[s, j] * dK[s - 1, j, b]
                     acc += w / 6.0 * dl
                 tv[b] = acc / N
-            ci = n + {i}
+            ci = n + ip
             for b in range(nv):
                 if b >= ci:
                     Hk[ci, b] += tv[b]
