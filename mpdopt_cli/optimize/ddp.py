@@ -47,7 +47,7 @@ from scipy.optimize import OptimizeResult
 
 from ..backends.riccati import shifted_newton_step
 from ..errors import ProblemError
-from .base import outcome
+from .base import StopRule, outcome
 from .bounds import Box
 
 #: Inertia correction δ: first trial, smallest and largest (Ipopt's defaults).
@@ -185,7 +185,7 @@ def _narrow(kern, U, lo, hi, failed, delta, model, bisections=3):
 
 def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
              bounds=None, callback=None, options: dict | None = None,
-             **_unused) -> OptimizeResult:
+             stop: str = "stationary", **_unused) -> OptimizeResult:
     """Minimise J over the layout's decision vector by stagewise Newton.
 
     Parameters
@@ -197,6 +197,10 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
         Initial guess (projected onto the bounds).
     max_iter, tol, gtol, bounds, callback
         As :func:`mpdopt_cli.optimize.minimize`.
+    stop : {"stationary", "decrease"}
+        The stop test, :class:`mpdopt_cli.optimize.base.StopRule`: by default
+        the projected gradient's inf-norm below gtol x max(1, its value at
+        the start), or no decrease left above the round-off of J.
     options : dict, optional
         ``c1`` (sufficient decrease, fraction of the predicted one) and
         ``roundoff`` of :data:`mpdopt_cli.optimize.base.OPTIONS`.
@@ -249,6 +253,7 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
         st["f"] = np.nan
         return finish("nonfinite_x0")
     delta_last = 0.0
+    rule = None  # the stop rule, set at the start's gradient
     try:
         while True:
             gu = kern.data(U, X, T, p)  # compiled: sets no flags numpy would warn about
@@ -272,12 +277,12 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                                             step=steps[-1], gradient_norm=gnorm))
                 except StopIteration:
                     return finish("callback")
-            if gnorm < gtol or gnorm == 0:
-                if gnorm < gtol:
-                    return finish("gtol", gnorm=gnorm, gtol=float(gtol))
-                return finish("stationary")
-            if st["nit"] and tol > 0 and costs[-2] - costs[-1] < tol:
-                return finish("tol", decrease=float(costs[-2] - costs[-1]), tol=float(tol))
+            if rule is None:
+                rule = StopRule(stop, tol, gtol, f, gnorm)
+            done = rule.gradient(gnorm, f) or (
+                rule.decrease(costs[-2] - costs[-1]) if st["nit"] else None)
+            if done:
+                return finish(done[0], **done[1])
             if st["nit"] >= max_iter:
                 return finish("max_iter", max_iter=max_iter)
             # Inertia correction as Ipopt's (Wächter & Biegler 2006, §3.1):
@@ -289,6 +294,7 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
             delta = 0.0
             failed = 0.0  # the last δ whose model was not positive definite
             accepted = False
+            best = None  # the decrease the least-shifted positive definite model predicts
             while not accepted:
                 ok, d1, d2 = kern.riccati(U, delta, lo, hi)
                 if not ok:
@@ -303,6 +309,8 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                     ok = False
                 if ok:
                     dz, e1, e2 = zstep
+                    if best is None:
+                        best = -(d1 + e1 + d2 + e2)
                     for alpha in ALPHAS:
                         z_new = z if dz is None else np.clip(z + alpha * dz, dur.lo, dur.hi)
                         T_new = T if dz is None else dur.T(z_new)
@@ -316,7 +324,11 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                             break
                     if accepted:
                         break
-                    if -(d1 + e1 + d2 + e2) <= roundoff * max(abs(f), 1e-300):
+                    # No step lowers J, and even the Newton model's own
+                    # minimum (not that of a larger δ, whose prediction
+                    # shrinks as 1/δ) lies below the round-off of J: nothing
+                    # left to gain, a success.
+                    if best <= roundoff * max(abs(f), np.finfo(float).tiny):
                         return finish("roundoff")
                 if delta == 0.0:
                     delta = DELTA_0 if delta_last == 0.0 else max(DELTA_MIN, delta_last / 3.0)
