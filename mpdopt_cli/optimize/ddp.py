@@ -33,7 +33,9 @@ start, over z), M gets its own shift δ_T I on the same schedule, with its own
 memory: a shift of every step's Hessian would damp the controls' step as
 well (and by N δ on the durations).  With a fixed horizon
 the step is taken in the layout's duration variables z through the exact
-projection T = P(z) (locally affine) and the consistency term's Gauss-Newton
+projection T = P(z) (locally affine: dT/dz on the durations that share the
+horizon's multiplier, :meth:`Layout.sharing`, and the step no longer than the
+projection's first kink along it) and the consistency term's Gauss-Newton
 Hessian.  The inputs must be the decision variables (the method does not
 take the node values of bounded smoothed controls).
 """
@@ -91,6 +93,8 @@ class _Durations:
         self._w = np.zeros(layout.size)
         #: The last shift of the durations' reduced Hessian (0: none yet).
         self.delta_last = 0.0
+        #: The durations that move with z at the last :meth:`jacobian` (horizon only).
+        self.sharing = None
 
     def _full(self, z):
         self._w[self.layout.n_controls:] = z
@@ -107,19 +111,56 @@ class _Durations:
         pen, g = self.layout._consistency(self._full(z))
         return pen, np.asarray(g[self.layout.n_controls:], float)
 
-    def jacobian(self, z) -> np.ndarray:
-        """dT/dz, shape (P, nz): a selection, or the projection's (locally constant)."""
+    def jacobian(self, z, gT) -> np.ndarray:
+        """dT/dz, shape (P, nz): a selection, or the projection's (locally affine).
+
+        ``gT`` is dJ/dT of all P durations: where a duration touches its
+        bound, whether it moves with z depends on the side descent sees
+        (:meth:`Layout.sharing`).
+        """
         lay = self.layout
         J = np.zeros((len(lay.steps), self.nz))
         Jz = np.eye(self.nz)
         if lay.horizon is not None:
-            _, free = lay.project(z)
+            free = lay.sharing(z, np.asarray(gT)[lay.free])
+            self.sharing = free
             Jz = np.zeros((self.nz, self.nz))
             idx = np.flatnonzero(free)
             if idx.size:
                 Jz[np.ix_(idx, idx)] = np.eye(idx.size) - 1.0 / idx.size
         J[lay.free, :] = Jz
         return J
+
+    def reach(self, z, dz) -> float:
+        """How far along dz (as a fraction, at most 1) P stays affine.
+
+        The step's model takes dT/dz of :meth:`jacobian` as constant; past the
+        projection's first breakpoint along dz (a free duration reaching a
+        bound, a clamped one leaving it) it no longer is, and the predicted
+        decrease would not hold however short the rollout.
+        """
+        lay = self.layout
+        free = getattr(self, "sharing", None)
+        if lay.horizon is None or free is None or not free.any() or not dz.any():
+            return 1.0
+        T, _ = lay.project(z)
+        total, lo, hi = lay._share
+        lo = np.broadcast_to(lo, z.shape)
+        hi = np.broadcast_to(hi, z.shape)
+        tau = float(np.mean(z[free] - T[free]))
+        s = z - tau
+        v = dz - dz[free].mean()
+        slack = 1e-12 * max(1.0, total)
+        at_lo = ~free & (T <= lo + slack)
+        at_hi = ~free & (T >= hi - slack)
+        t = np.full(z.shape, np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            down, up = (lo - s) / v, (hi - s) / v
+        t = np.where(free & (v < 0), down, t)
+        t = np.where(free & (v > 0), up, t)
+        t = np.where(at_lo & (v > 0), down, t)
+        t = np.where(at_hi & (v < 0), up, t)
+        return float(min(1.0, max(0.0, np.min(t))))
 
     def penalty_hessian(self, z) -> np.ndarray:
         """The consistency term's Gauss-Newton Hessian μ(I − J_P)ᵀ(I − J_P)."""
@@ -260,9 +301,12 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
             st["nhev"] += 1
             layout.nfev += 1
             gpen = dur.penalty(z)[1]
-            JT = dur.jacobian(z) if dur.nz else None
-            gz = (JT.T @ (kern.gx[:, n:].sum(axis=0) + kern.time_weight) + gpen
-                  if dur.nz else gpen)
+            if dur.nz:
+                gT = kern.gx[:, n:].sum(axis=0) + kern.time_weight
+                JT = dur.jacobian(z, gT)
+                gz = JT.T @ gT + gpen
+            else:
+                JT, gz = None, gpen
             g = np.concatenate([gu.reshape(-1), gz])
             w = np.concatenate([U.reshape(-1), z])
             pg = box.projected_gradient(w, g)
@@ -309,9 +353,11 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                     ok = False
                 if ok:
                     dz, e1, e2 = zstep
+                    # the model holds up to the projection's first kink along dz
+                    top = 1.0 if not dur.nz else dur.reach(z, dz)
                     if best is None:
                         best = -(d1 + e1 + d2 + e2)
-                    for alpha in ALPHAS:
+                    for alpha in (a * top for a in ALPHAS if top > 0.0):
                         z_new = z if dz is None else np.clip(z + alpha * dz, dur.lo, dur.hi)
                         T_new = T if dz is None else dur.T(z_new)
                         f_new = kern.rollout(U, X, alpha, T_new, p, lo, hi, U_try, X_try,

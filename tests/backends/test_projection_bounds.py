@@ -101,9 +101,6 @@ def test_line_search_methods_reach_the_optimum(method, backend, reference):
     np.testing.assert_allclose(durations, T, atol=1e-5)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "ddp's duration step takes dT/dz from the projection's free set, not "
-    "Layout.sharing, and crosses the projection's kinks"))
 @pytest.mark.parametrize("backend", ["numba"])
 def test_ddp_reaches_the_optimum(backend, reference):
     J, T = reference

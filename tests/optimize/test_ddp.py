@@ -60,7 +60,8 @@ def _nominal(prep, w):
     gu = kern.data(U, X, T, lay.p)
     gz = dur.penalty(z)[1]
     if dur.nz:
-        gz = gz + dur.jacobian(z).T @ (kern.gx[:, n:].sum(axis=0) + kern.time_weight)
+        gT = kern.gx[:, n:].sum(axis=0) + kern.time_weight
+        gz = gz + dur.jacobian(z, gT).T @ gT
     return kern, dur, U, X, z, J, np.concatenate([gu.reshape(-1), gz])
 
 
@@ -100,11 +101,12 @@ def test_riccati_step_is_the_newton_step(case):
     ok, d1, d2 = kern.riccati(U, 0.0, -inf, inf)
     assert ok
     n = lay.model.n
-    dz, e1, e2 = (dur.step(kern, z, dur.jacobian(z), dur.penalty(z)[1], n) if dur.nz
+    JT = dur.jacobian(z, kern.gx[:, n:].sum(axis=0) + kern.time_weight) if dur.nz else None
+    dz, e1, e2 = (dur.step(kern, z, JT, dur.penalty(z)[1], n) if dur.nz
                   else (np.zeros(0), 0, 0))
     xi = np.zeros(kern.A.shape[1])
     if dur.nz:
-        xi[n:] = dur.jacobian(z) @ dz
+        xi[n:] = JT @ dz
     du = np.zeros_like(U)
     for k in range(len(U)):
         du[k] = kern.kff[k] + kern.Kfb[k] @ xi
@@ -232,3 +234,25 @@ def test_narrowed_bracket_leaves_the_gains_of_the_delta_it_returns():
     assert 3.7 <= delta <= 3.7 * 100 ** (1 / 8)
     assert (d1, d2) == (-delta, delta / 2)
     assert kern.calls[-1] == delta
+
+
+def test_duration_step_stops_at_the_projections_first_kink():
+    """Along z + t dz the projection T = P(z) is affine up to the fraction
+    that ``reach`` returns and bends right after it.  Reference: P itself,
+    sampled (a midpoint off the chord is a kink inside the interval)."""
+    lay = _prepared(CASES[4]).layout
+    dur = ddp._Durations(lay, None)
+    z = np.array([0.6, 0.9, 1.2])  # on the horizon 2.7, inside [0.1, 0.75] x ...
+    dur.jacobian(z, np.zeros(len(lay.steps)))
+    dz = np.array([0.8, -0.5, -0.3])  # the first duration crosses 0.75 at t = 0.15 / 0.8
+
+    def bent(a, b):
+        mid = dur.T(z + 0.5 * (a + b) * dz)
+        return np.max(np.abs(mid - 0.5 * (dur.T(z + a * dz) + dur.T(z + b * dz)))) > 1e-12
+
+    t = dur.reach(z, dz)
+    assert t == pytest.approx(0.15 / 0.8, rel=1e-12)
+    assert not bent(0.0, t)
+    assert bent(t * (1 - 1e-3), t * 1.01)
+    # a step that crosses no kink keeps its full length
+    assert dur.reach(z, 0.01 * dz / t) == 1.0
