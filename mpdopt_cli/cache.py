@@ -161,7 +161,7 @@ def import_source(name: str, source: str):
         code = compile(source, module.__file__, "exec")
         sys.modules[name] = module
         try:
-            exec(code, module.__dict__)  # our own generated source, not a file's text
+            exec(code, module.__dict__)  # safe: our own generated source, not a file's text
         except BaseException:
             del sys.modules[name]
             raise

@@ -33,7 +33,7 @@ class RealSign(sp.Function):
     _imp_ = staticmethod(_real_sign)
 
     @classmethod
-    def eval(cls, x):
+    def eval(cls, x):  # safe: sympy's evaluation hook of a Function, no string
         if x.is_number:
             return sp.sign(x)
         if x.is_extended_positive:
@@ -73,7 +73,7 @@ class RealAbs(sp.Function):
     _imp_ = staticmethod(_real_abs)
 
     @classmethod
-    def eval(cls, x):
+    def eval(cls, x):  # safe: sympy's evaluation hook of a Function, no string
         if x.is_number:
             return sp.Abs(x)
         if x.is_extended_nonnegative:
