@@ -301,25 +301,18 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
                     sources[dialect].extend(_aliases(FUNCTIONS, i, j))
             k += len(FUNCTIONS)
             funcs = compiled_funcs[j]
-            compiled_funcs.append(funcs)
-            phases.append(CompiledPhase(
-                name=ph.name, steps=ph.steps, duration=ph.duration,
-                optimize_duration=ph.optimize_duration, duration_bounds=ph.duration_bounds,
-                rhs=funcs["rhs"], jac=funcs["jac"], point=funcs["point"],
-                point_grad=funcs["point_grad"], n_residual=len(ph.residual),
-                sizes={"n": n, "m": m}))
-            continue
-        outs = phase_outputs(model, ph) if fresh else dict.fromkeys(FUNCTIONS)
-        funcs = {}
-        for fname, olist in outs.items():
-            label = f"{fname}_{i}"
-            if fresh:
-                for dialect in ("numpy", "numba"):
-                    sources[dialect].append(generate(label, olist, model.x, model.u,
-                                                     model.p, model.t, dialect))
-            ns = compile_source(sources["numpy"][k], NUMPY_PRELUDE, label)
-            k += 1
-            funcs[fname] = ns[label]
+        else:
+            outs = phase_outputs(model, ph) if fresh else dict.fromkeys(FUNCTIONS)
+            funcs = {}
+            for fname, olist in outs.items():
+                label = f"{fname}_{i}"
+                if fresh:
+                    for dialect in ("numpy", "numba"):
+                        sources[dialect].append(generate(label, olist, model.x, model.u,
+                                                         model.p, model.t, dialect))
+                ns = compile_source(sources["numpy"][k], NUMPY_PRELUDE, label)
+                k += 1
+                funcs[fname] = ns[label]
         compiled_funcs.append(funcs)
         phases.append(CompiledPhase(
             name=ph.name, steps=ph.steps, duration=ph.duration,
