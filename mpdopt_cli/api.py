@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from . import constraints
 from .backends import Layout, make_backend
 from .backends.riccati import shifted_newton_step
 from .errors import ProblemError
@@ -51,12 +52,17 @@ class Prepared:
     def __init__(self, problem: Problem, backend: str | None = None) -> None:
         start = time.perf_counter()
         self.problem = problem
-        symbolic = build_model(problem)
+        hard = constraints.has_hard_constraints(problem)
+        # a hard point constraint's ½fᵀQf is not part of J (constraints.soft_problem)
+        symbolic = build_model(constraints.soft_problem(problem) if hard else problem)
         self.compiled: CompiledModel = compile_model(symbolic)
         self.backend = make_backend(backend or problem.solver.backend, self.compiled)
         sym = self.compiled.symbolic
         bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
         self.layout = Layout(self.backend, node_controls=sym.smoothing and bounded)
+        #: The hard constraints (None without any); they set ``layout.node_terms``.
+        self.hard: constraints.HardConstraints | None = (
+            constraints.HardConstraints(problem, sym, self.layout) if hard else None)
         self._warmed: set[str] = set()
         #: Seconds of that spent on the first-call work of the file's method
         #: (:meth:`warm`; 0 when not done here).
@@ -191,6 +197,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
     with member() if member is not None else nullcontext():
         solve_start = time.perf_counter()
         f0 = layout.cost(w0)
+        outcome = None  # the constraints' outer loop, when there are hard constraints
         if not np.isfinite(f0):
             opt = None
             w = w0
@@ -210,8 +217,14 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                 continuation = _stages(prep, method, init)
                 second = _second_path(prep, method, requested, init, continuation)
             stages = list(continuation)  # max_iter bounds all stages together
-            opt, history, nit = _continue(layout, w0, stages, run, callback)
-            other = None
+            other = outcome = None
+            if prep.hard is not None:
+                if not prep.hard.soft_penalties:
+                    stages = []  # no penalty left for a continuation to scale
+                outcome = _constrained(prep, w0, stages, run, callback, init)
+                opt, history, nit = outcome.opt, outcome.history, outcome.nit
+            else:
+                opt, history, nit = _continue(layout, w0, stages, run, callback)
             if second is not None and opt.status != 3:
                 other = _continue(layout, w0, second, run, _offset(callback, nit))
                 if other[0].status != 3 and other[0].fun < opt.fun - \
@@ -228,13 +241,20 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
             gnorm = float(opt.gradient_norm)
         solve_s = time.perf_counter() - solve_start
 
-        ev = layout.evaluate(w, gradient=True)
+        hook, layout.node_terms = layout.node_terms, None  # J of section 2, as reported
+        try:
+            ev = layout.evaluate(w, gradient=True)
+        finally:
+            layout.node_terms = hook
         failure = ev.failure
         if failure is not None:
             status, success = 2, False
             message = (f"the trajectory is not finite from t = {failure['time']:.6g} s "
                        f"in phase '{failure['phase']}'; " + message)
     result = _result(prep, w, ev, layout)
+    if prep.hard is not None:
+        status, success, message = _constraint_results(prep, result, w, outcome, failure,
+                                                        status, success, message)
     result.success, result.status, result.message = success, status, message
     result.nit, result.nfev = nit, layout.nfev
     result.cost_history = history
@@ -417,6 +437,53 @@ def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, cal
         opt.message = opt.message.replace(f"in {run['max_iter'] - nit} iterations",
                                           f"in {run['max_iter']} iterations")
     return opt, history, nit + int(opt.nit)
+
+
+def _constrained(prep: Prepared, w0: np.ndarray, stages: list[float], run: dict, callback,
+                 init: Any):
+    """The augmented-Lagrangian outer loop around :func:`_continue` (first outer
+    iteration: with the penalty continuation of any soft point constraints)."""
+    from .constraints import augmented
+
+    def inner(w, options, each, first):
+        opt, _, nit = _continue(prep.layout, w, stages if first else [], options, each)
+        return opt, nit
+
+    previous = getattr(init, "constraint_state", None) if isinstance(init, Result) else None
+    return augmented.solve(prep.layout, prep.hard.nodes, w0, run, inner,
+                           tol=prep.hard.tol, previous=previous, callback=callback)
+
+
+def _constraint_results(prep: Prepared, result: Result, w: np.ndarray, outcome, failure,
+                        status: int, success: bool, message: str) -> tuple[int, bool, str]:
+    """Fill the constraint fields of ``result``; the solve's status, success and message.
+
+    Converged needs the optimiser's own test and every violation within
+    ``constraint_tol``; otherwise the message names the worst constraint.
+    """
+    from .constraints import augmented, outcome_message, report, state_bounds
+    hard = prep.hard
+    final = augmented.measure(prep.layout, hard.nodes, w)
+    state = outcome.state if outcome is not None else hard.state
+    entries = report(hard, final, state)
+    result.constraints = entries
+    result.constraint_violation = float(max((e["max_violation"] for e in entries),
+                                            default=0.0))
+    result.constraint_state_bounds = state_bounds(prep.problem)
+    result.constraint_state = state
+    if outcome is None:  # no solve ran (not finite at the start)
+        result.penalty_capped, result.outer_iterations = False, 0
+        return status, success, message
+    result.penalty_capped = bool(outcome.capped)
+    result.outer_iterations = int(outcome.outer)
+    if failure is not None:
+        return status, False, message
+    message = outcome_message(outcome, entries, hard.tol, message)
+    if outcome.converged and success:
+        return 0, True, message
+    if outcome.reason == "stopped":
+        return status, False, message
+    return (1 if outcome.reason == "iterations" else 2), False, message
 
 
 def _minimize(layout: Layout, w: np.ndarray, callback, run: dict):

@@ -120,6 +120,22 @@ class Result:
     source: str | None = None
     problem_spec: Any = None
     report_errors: list[str] = field(default_factory=list)
+    #: Largest violation of a hard constraint (None: the problem has none).
+    constraint_violation: float | None = None
+    #: One dict per hard constraint (see :func:`mpdopt_cli.constraints.report`):
+    #: name, kind, phase, max_violation, t_max_violation, active_nodes,
+    #: multiplier_max, and t, g, lower, upper, multiplier (per node, in J per
+    #: unit of g: the sensitivity of J to the bound), state; None without any.
+    constraints: list[dict[str, Any]] | None = None
+    #: State name -> (lower, upper) of ``[state_bounds]``.
+    constraint_state_bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: Whether a constraint's penalty reached its cap.
+    penalty_capped: bool = False
+    #: Augmented-Lagrangian outer iterations.
+    outer_iterations: int = 0
+    #: Multipliers, penalties and scales of the final iterate (a warm start
+    #: ``solve(init=result)`` goes on from them when the constraints are the same).
+    constraint_state: Any = None
 
     @property
     def fun(self) -> float:

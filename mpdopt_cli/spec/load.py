@@ -524,11 +524,12 @@ def type_name(annotation: Any, metadata: Sequence[Any] = ()) -> str:
     from pydantic.functional_validators import PlainValidator
 
     from .matrices import normalize_matrix_spec
-    from .models import _check_animation_flag, _check_expr
+    from .models import _check_animation_flag, _check_bound, _check_expr
     origin, args = typing.get_origin(annotation), typing.get_args(annotation)
     if origin is typing.Annotated:
         return type_name(args[0], [*args[1:], *metadata])
-    special = {_check_expr: "expression", normalize_matrix_spec: "matrix",
+    special = {_check_expr: "expression", _check_bound: "number or expression",
+               normalize_matrix_spec: "matrix",
                _check_animation_flag: "false"}
     for meta in metadata:
         if isinstance(meta, PlainValidator) and meta.func in special:

@@ -45,6 +45,23 @@ _EXPR_SCHEMA = {"anyOf": [_NUMBER_SCHEMA, {"type": "string"}]}
 #: A number or a string of Python-style arithmetic (never executed).
 Expr = Annotated[float | int | str, PlainValidator(_check_expr), WithJsonSchema(_EXPR_SCHEMA)]
 
+
+def _check_bound(value: Any) -> float | int | str:
+    # A bound may be infinite (no bound on that side); NaN is never a bound.
+    if is_number(value) and not isinstance(value, numbers.Integral):
+        x = float(value)
+        if math.isnan(x):
+            raise ProblemError("expected a number, inf, -inf or an expression string, got nan")
+        if math.isinf(x):
+            return x
+    return _check_expr(value)
+
+
+#: A bound of a hard constraint: a number (``inf`` / ``-inf`` allowed) or an
+#: expression of parameters.
+BoundExpr = Annotated[float | int | str, PlainValidator(_check_bound),
+                      WithJsonSchema(_EXPR_SCHEMA)]
+
 #: A weight: scalar (times identity), list (diagonal) or list of lists (full, symmetric).
 MatrixSpec = Annotated[
     float | int | list[float] | list[list[float]],
@@ -121,18 +138,53 @@ class Cost(_Table):
 
 
 class PointConstraint(_Table):
-    """A penalty 1/2 f'Qf at the end of the phase."""
+    """A penalty 1/2 f'Qf at the end of the phase, or with ``hard = true`` the equality f = 0."""
 
     f: list[Expr] = Field(min_length=1, description=(
         "Expressions of states, controls, parameters and t, driven to 0 at the phase's end."))
     Q: MatrixSpec = Field(description=(
-        "Penalty weight: scalar, diagonal list or len(f) x len(f) matrix."))
+        "Penalty weight: scalar, diagonal list or len(f) x len(f) matrix; with hard = true "
+        "the starting penalty weight of the equality (not a cost)."))
+    hard: bool = Field(False, strict=True, description=(
+        "Enforce f = 0 exactly at the phase's last node (a hard constraint) instead of "
+        "the penalty 1/2 f'Qf."))
 
     @model_validator(mode="after")
     def _q_fits_f(self) -> "PointConstraint":
         from .matrices import as_matrix
         as_matrix(self.Q, len(self.f), path="Q", definite=False,
                   what="one per entry of f")
+        return self
+
+
+class PathConstraint(_Table):
+    """A hard constraint lower <= g(x, u, t) <= upper at every node of the phase."""
+
+    name: str | None = Field(None, min_length=1, max_length=MAX_NAME_LENGTH, strict=True,
+                             description=(
+        'Name of the constraint; default "<phase name>.path<j>", j from 1; at most '
+        f'{MAX_NAME_LENGTH} characters.'))
+    expr: Expr = Field(description=(
+        "g: an expression of states, controls, parameters and t."))
+    lower: BoundExpr | None = Field(None, description=(
+        "Lower bound: a number (-inf for none) or an expression of parameters; "
+        "at least one of lower and upper."))
+    upper: BoundExpr | None = Field(None, description=(
+        "Upper bound: a number (inf for none) or an expression of parameters; "
+        "at least one of lower and upper."))
+
+    @model_validator(mode="after")
+    def _some_bound(self) -> "PathConstraint":
+        if self.lower is None and self.upper is None:
+            raise ProblemError("a path constraint needs at least one of `lower` and "
+                               "`upper`", path="upper")
+        for key in ("lower", "upper"):
+            value = getattr(self, key)
+            if isinstance(value, float) and math.isinf(value) and (value > 0) == (key == "lower"):
+                raise ProblemError(f"{key} = {value!r} leaves no feasible value", path=key)
+        low, high = self.lower, self.upper
+        if is_number(low) and is_number(high) and not low <= high:
+            raise ProblemError(f"need lower <= upper, got [{low!r}, {high!r}]", path="lower")
         return self
 
 
@@ -155,7 +207,9 @@ class Phase(_Table):
         "Descriptor dynamics E(x) dx/dt = N(x, u, t). Exactly one of dynamics and descriptor."))
     cost: Cost = Field(default_factory=Cost, description="Running and terminal cost of the phase.")
     point_constraint: PointConstraint | None = Field(None, description=(
-        "Optional penalty 1/2 f'Qf at the end of the phase."))
+        "Optional penalty 1/2 f'Qf at the end of the phase (with hard = true: f = 0)."))
+    path_constraints: list[PathConstraint] = Field(default_factory=list, description=(
+        "Hard constraints lower <= g(x, u, t) <= upper at every node of the phase."))
     optimize_duration: bool = Field(False, strict=True, description=(
         "Optimise the duration together with the controls (the step count is kept)."))
     duration_bounds: tuple[Real, Real] | None = Field(None, description=(
@@ -210,6 +264,9 @@ class Solver(_Table):
     backend: Literal["auto", "numpy", "numba"] = Field("auto", description=(
         'Backend of the forward sweep and the adjoint: "numpy" (reference), '
         '"numba" (compiled) or "auto".'))
+    constraint_tol: float = Field(1e-6, gt=0, allow_inf_nan=False, strict=True, description=(
+        "The largest violation of a hard constraint accepted at a solution (absolute, "
+        "in the constraint's own units)."))
     continuation: list[float] = Field(default_factory=lambda: [1e-4, 1e-2], description=(
         "Penalty continuation: solve first with every point-constraint weight scaled by "
         "these factors (increasing, each in (0, 1)), each solve warm-starting the next, "
@@ -346,6 +403,10 @@ class Problem(_Table):
         default_factory=dict, description=(
             "Hard box bounds [lower, upper] on controls, by name, in every phase; "
             "inf / -inf for none (.inf / -.inf in YAML)."))
+    state_bounds: dict[str, tuple[ExtendedReal, ExtendedReal]] = Field(
+        default_factory=dict, description=(
+            "Hard box bounds [lower, upper] on states, by name, at every node of every "
+            "phase; inf / -inf for none (.inf / -.inf in YAML)."))
 
     _source: str | None = PrivateAttr(None)
     _overrides: list[str] = PrivateAttr(default_factory=list)
@@ -457,12 +518,42 @@ def check_problem(problem: Problem) -> None:
         if math.isnan(low) or math.isnan(high) or not low <= high:
             raise ProblemError(f"need lower <= upper, got [{low!r}, {high!r}]",
                                path=f"bounds.{name}")
+    _check_keys(problem.state_bounds, states, "state_bounds", "state", None)
+    for name, (low, high) in problem.state_bounds.items():
+        if math.isnan(low) or math.isnan(high) or not low <= high or low == math.inf \
+                or high == -math.inf:
+            raise ProblemError(f"need lower <= upper with a feasible value between them, "
+                               f"got [{low!r}, {high!r}]", path=f"state_bounds.{name}")
+    _check_constraint_names(problem)
     _check_costs(problem)
     if problem.horizon is not None:
         total = math.fsum(p.duration for p in problem.phases)
         if not math.isclose(total, problem.horizon, rel_tol=1e-9, abs_tol=0.0):
             raise ProblemError(f"the phase durations sum to {total!r} s but horizon = "
                                f"{problem.horizon!r} s; they must be equal", path="horizon")
+
+
+def _check_constraint_names(problem: Problem) -> None:
+    """Hard constraints are reported by name: every name once."""
+    seen: dict[str, str] = {f"state_bounds.{s}": f"state_bounds.{s}" for s in problem.states}
+    for i, (phase, pname) in enumerate(zip(problem.phases, problem.phase_names)):
+        for j, pc in enumerate(phase.path_constraints):
+            name = pc.name if pc.name is not None else f"{pname}.path{j + 1}"
+            path = f"phases[{i}].path_constraints[{j}]"
+            if name in seen:
+                raise ProblemError(f"the constraint name '{name}' is used twice (also by "
+                                   f"{seen[name]}); constraint names must be unique",
+                                   path=f"{path}.name")
+            seen[name] = path
+        pc = phase.point_constraint
+        if pc is not None and pc.hard:
+            for j in range(len(pc.f)):
+                name = f"{pname}.point{j + 1}"
+                if name in seen:
+                    raise ProblemError(f"the constraint name '{name}' is that of phase "
+                                       f"'{pname}''s hard point constraint f[{j}]; choose "
+                                       "another", path=f"{seen[name]}.name")
+                seen[name] = f"phases[{i}].point_constraint.f[{j}]"
 
 
 def _check_names(problem: Problem) -> None:

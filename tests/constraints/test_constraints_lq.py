@@ -1,0 +1,57 @@
+"""A hard terminal equality on an LQ problem against its KKT system (numpy linear algebra)."""
+
+import numpy as np
+import pytest
+
+from constraint_reference import DiscreteDoubleIntegrator
+from mpdopt_cli import api
+from mpdopt_cli.spec import problem_from_dict
+
+T, N = 1.0, 20
+QX = [[1.0, 0.0], [0.0, 0.1]]
+
+
+def double_integrator(method: str, **extra) -> dict:
+    return {
+        "name": "di-terminal",
+        "states": ["x", "v"], "controls": ["u"],
+        "initial": {"x": 0, "v": 0},
+        "phases": [{
+            "duration": T, "steps": N,
+            "dynamics": {"x": "v", "v": "u"},
+            "cost": {"Qx": [1.0, 0.1], "Qu": 1.0},
+            "point_constraint": {"f": ["x - 1", "v"], "Q": 1e3, "hard": True},
+        }],
+        "solver": {"method": method, "backend": "numpy", "constraint_tol": 1e-11,
+                   "gtol": 1e-10, **extra},
+    }
+
+
+@pytest.mark.parametrize("method", ["lbfgs"])
+def test_terminal_equality_matches_kkt(method):
+    ref = DiscreteDoubleIntegrator(T, N, [0, 0], QX, 1.0)
+    U_star, nu = ref.kkt_terminal([1.0, 0.0])
+    result = api.solve(problem_from_dict(double_integrator(method)))
+    assert result.success, result.message
+    U = result.u[:-1, 0]
+    assert np.max(np.abs(U - U_star)) < 1e-8, np.max(np.abs(U - U_star))
+    assert abs(result.cost - ref.cost(U_star)) < 1e-8
+    # the hard point's ½fᵀQf is not in J: cost is section 2's J alone
+    assert result.phases[0].point_cost == 0.0
+    assert result.constraint_violation <= 1e-11
+    # the multipliers are the KKT multipliers, in J per unit of f
+    lam = [e["multiplier"][0] for e in result.constraints]
+    assert np.allclose(lam, nu, rtol=1e-5, atol=1e-6), (lam, nu)
+    assert result.outer_iterations >= 1 and not result.penalty_capped
+
+
+def test_warm_start_reuses_multipliers():
+    problem = problem_from_dict(double_integrator("lbfgs"))
+    prep = api.prepare(problem)
+    first = api.solve(prep)
+    again = api.solve(prep, init=first)
+    assert again.success, again.message
+    # started at the solution with its multipliers: one outer iteration, few steps
+    assert again.outer_iterations == 1
+    assert again.nit <= 2
+    assert abs(again.cost - first.cost) < 1e-9
