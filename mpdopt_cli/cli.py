@@ -143,3 +143,27 @@ def batch(paths: Annotated[list[Path], typer.Argument(
     """
     batch_command(paths, out, jobs, junit, sweeps or [], overrides or [], method, max_iter,
                   backend, figures, dask, quiet, timeout)
+
+
+@app.command("mpc")
+def mpc(file: ProblemFile, overrides: SetOption = None,
+        out: Annotated[Optional[Path], typer.Option("--out", "-o", metavar="DIR",
+                       help="Results folder (default: [output] dir or results/<name>).")] = None,
+        max_iter: Annotated[Optional[int], typer.Option(
+            metavar="N", help="Iterations per sample (default: [mpc] max_iter).")] = None,
+        backend: Annotated[Optional[str], typer.Option(
+            metavar="NAME", help="auto | numba | numpy (default: the file's, else auto).")] = None,
+        runs: Annotated[Optional[int], typer.Option(
+            metavar="N", help="Repeat the loop with seeds seed..seed+N-1; writes runs.csv "
+                              "and runs.png.")] = None,
+        dask: Annotated[Optional[str], typer.Option(
+            metavar="ADDRESS", help="Run the --runs on the Dask cluster at this address.")] = None,
+        quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress.")] = False,
+        as_json: Annotated[bool, typer.Option("--json",
+                           help="Print summary.json to standard output.")] = False) -> None:
+    """Run the problem as a model predictive controller against its simulated [mpc.plant].
+
+    Example: mpdopt mpc problems/cartpole-mpc.toml --runs 4
+    """
+    from .commands.mpc import mpc_command
+    mpc_command(file, out, overrides or [], max_iter, backend, runs, dask, quiet, as_json)

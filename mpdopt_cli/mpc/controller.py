@@ -1,0 +1,198 @@
+"""The controller of a closed loop: re-plan every sample from the measured state.
+
+Every problem the loop solves is compiled before the loop: the remaining
+horizon, the start state and the start time are run-time inputs of a
+:meth:`~mpdopt_cli.backends.layout.Layout.restart` of an already compiled
+layout, so nothing is generated or compiled inside the loop.
+
+* Shrinking mode: the problem restricted to [t_s, end].  Finished phases are
+  dropped (one prepared problem per phase suffix, built up front) and the
+  current phase keeps its step h_i with its remaining step count.
+* Receding mode: the problem as written, started at t_s (``t`` in every
+  expression is then the absolute time).
+
+Warm start: the previous plan shifted by Ts, its last control repeated.  A
+solve that fails (a non-finite trajectory) is counted and the shifted
+previous plan is applied instead.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import api
+from ..errors import ProblemError, SolverError
+
+
+@dataclass
+class Plan:
+    """A plan on the step grid from its start time.
+
+    Attributes
+    ----------
+    U : ndarray, shape (K, m)
+        The model's inputs held on each step.
+    X : ndarray, shape (K + 1, n)
+        The model's planned states at each step's start, and at the end.
+    h : ndarray, shape (K,)
+        Each step's length, seconds.
+    gains : ndarray, shape (K, m, n) or None
+        Feedback gains u = U_k + K_k (x - X_k) of each step (method ddp).
+    """
+
+    U: np.ndarray
+    X: np.ndarray
+    h: np.ndarray
+    gains: np.ndarray | None = None
+
+    def shifted(self, k: int) -> "Plan":
+        """The plan ``k`` steps later: the first k dropped, the last repeated k times."""
+        if k <= 0:
+            return self
+
+        def shift(a: np.ndarray, last: np.ndarray) -> np.ndarray:
+            if k >= len(a):
+                return np.repeat(last[None], len(a), axis=0)
+            return np.concatenate([a[k:], np.repeat(last[None], k, axis=0)])
+
+        return Plan(U=shift(self.U, self.U[-1]),
+                    X=np.vstack([shift(self.X[:-1], self.X[-1]), self.X[-1:]]),
+                    h=shift(self.h, self.h[-1]),
+                    gains=None if self.gains is None else shift(self.gains, self.gains[-1]))
+
+
+def restart(layout, *, x0: np.ndarray, t0: float, steps: list[int], durations: list[float]):
+    """The same compiled layout started at ``x0``, ``t0`` with these steps and durations."""
+    return layout.restart(x0=x0, t0=t0, steps=steps, durations=durations)
+
+
+def suffix_problem(problem, j: int):
+    """The problem from phase ``j`` on (names kept, no fixed horizon)."""
+    names = problem.phase_names
+    phases = [ph.model_copy(update={"name": names[i]})
+              for i, ph in enumerate(problem.phases) if i >= j]
+    sub = problem.model_copy(update={"phases": phases, "horizon": None})
+    sub.source = problem.source
+    return sub
+
+
+class Controller:
+    """Plans from a measured state every sample (see the module's docstring).
+
+    Parameters
+    ----------
+    prep : Prepared
+        The compiled problem.
+    problem : Problem
+        With its ``[mpc]`` table (checked by :func:`~mpdopt_cli.spec.mpc.check_mpc`).
+    sample_phases : list of int
+        The phases the loop samples in (shrinking mode): a prepared problem
+        is built for each phase suffix here, before the loop.
+    max_iter : int, optional
+        Iterations per sample (default ``[mpc] max_iter``).
+    """
+
+    def __init__(self, prep, problem, sample_phases: list[int], *,
+                 max_iter: int | None = None) -> None:
+        self.problem = problem
+        self.mpc = problem.mpc
+        self.mode = self.mpc.mode
+        self.max_iter = self.mpc.max_iter if max_iter is None else int(max_iter)
+        self.method = prep.method
+        self.feedback = bool(self.mpc.feedback)
+        if self.feedback and self.method != "ddp":
+            raise ProblemError(f"feedback gains come from the ddp method, but this problem "
+                               f"is solved by '{self.method}'", file=problem.source,
+                               path="mpc.feedback", hint='set solver.method = "ddp"')
+        self.steps = [ph.steps for ph in problem.phases]
+        self.durations = [ph.duration for ph in problem.phases]
+        self.starts = np.concatenate([[0.0], np.cumsum(self.durations)])
+        self.smoothing = prep.smoothing
+        backend = prep.backend.name
+        self.preps = {0: prep}
+        if self.mode == "shrinking":
+            for j in sorted(set(sample_phases) - {0}):
+                self.preps[j] = api.Prepared(suffix_problem(problem, j), backend)
+        self.compile_s = sum(p.compile_s for k, p in self.preps.items() if k)
+        # The method's first-call work (ddp's stagewise kernels) on every base
+        # layout now, so each restart shares it and the loop compiles nothing.
+        self.compile_s += sum(p.warm(self.method) for p in self.preps.values())
+
+    def horizon_of(self, t_s: float, phase: int, step: int) -> tuple[int, list[int], list[float]]:
+        """(first phase, steps, durations) of the problem solved at ``t_s``."""
+        if self.mode == "receding":
+            return 0, list(self.steps), list(self.durations)
+        h = self.durations[phase] / self.steps[phase]
+        left = self.steps[phase] - step
+        return (phase, [left] + self.steps[phase + 1:],
+                [left * h] + self.durations[phase + 1:])
+
+    def solve(self, y: np.ndarray, t_s: float, phase: int, step: int, warm: Plan | None,
+              *, max_iter: int | None = None):
+        """Solve from the measured model state ``y`` at ``t_s``.
+
+        Parameters
+        ----------
+        y : ndarray, shape (n,)
+            The measured state (the model's state).
+        phase, step : int
+            Where ``t_s`` lies on the problem's grid (shrinking mode).
+        warm : Plan or None
+            The previous plan shifted by Ts (None: the cold start of section 2).
+        max_iter : int, optional
+            Default: this controller's per-sample limit.
+
+        Returns
+        -------
+        plan : Plan or None
+            None when the solve failed.
+        result : Result
+        """
+        first, steps, durations = self.horizon_of(t_s, phase, step)
+        base = self.preps[first]
+        layout = restart(base.layout, x0=np.asarray(y, float), t0=float(t_s), steps=steps,
+                         durations=durations)
+        prep = copy.copy(base)
+        prep.layout = layout
+        init = None
+        if warm is not None:
+            init = layout.join(_split(warm.U, steps), np.asarray(durations, float))
+        result = api.solve(prep, method=self.method, init=init,
+                           max_iter=self.max_iter if max_iter is None else max_iter)
+        if result.status == 3 and "interrupt" in result.message:
+            raise KeyboardInterrupt
+        if result.status == 2 or not np.isfinite(result.cost):
+            return None, result
+        return self._plan(layout, result, durations, steps), result
+
+    def _plan(self, layout, result, durations, steps) -> Plan:
+        U, _ = layout.split(result.w)
+        states = result.x if not self.smoothing else np.hstack([result.x, result.u])
+        rows, start = [], 0
+        for N in steps:
+            rows.append(states[start:start + N])
+            start += N + 1
+        X = np.vstack(rows + [states[-1:]])
+        h = np.concatenate([np.full(N, T / N) for N, T in zip(steps, durations)])
+        gains = getattr(result, "gains", None)
+        G = np.concatenate([np.asarray(g, float) for g in gains]) if gains else None
+        return Plan(U=np.concatenate(U), X=X, h=h, gains=G)
+
+
+def _split(U: np.ndarray, steps: list[int]) -> list[np.ndarray]:
+    """Flat per-step inputs as one array per phase of ``steps`` (padded with the last)."""
+    need = sum(steps)
+    if len(U) < need:
+        U = np.concatenate([U, np.repeat(U[-1:], need - len(U), axis=0)])
+    out, start = [], 0
+    for N in steps:
+        out.append(U[start:start + N])
+        start += N
+    return out
+
+
+class PlanFailed(SolverError):
+    """The first plan could not be computed (nothing to fall back on)."""

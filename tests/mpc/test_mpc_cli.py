@@ -1,0 +1,71 @@
+"""`mpdopt mpc` end to end: bad input, --runs, Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from mpdopt_cli.cli import app
+from mpc_problems import MPDOPT, lq_text, read_csv, run_mpdopt, write
+
+GOOD = '[mpc]\nsample_time = 0.4\nmax_iter = 5\n[mpc.plant]\nprocess_noise = { v = 0.02 }\n'
+
+
+@pytest.mark.parametrize("mpc, key, words", [
+    ("", "mpc", "no [mpc] table"),
+    ("[mpc]\nsample_time = 0.3\n", "mpc.sample_time", "not a whole number"),
+    ("[mpc]\nsample_time = 0.4\n[mpc.plant]\ninitial = { vv = 1 }\n",
+     "mpc.plant.initial.vv", "did you mean 'v'"),
+    ("[mpc]\nsample_time = 0.4\nsampletime = 1\n", "mpc.sampletime", ""),
+    ("[mpc]\nsample_time = 0.4\n[mpc.plant]\ndisturbance = { v = \"0.1*w\" }\n",
+     "mpc.plant.disturbance.v", "w"),
+], ids=["no-table", "ts-steps", "unknown-state", "unknown-key", "unknown-name"])
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, mpc, key, words):
+    # in-process (the command's own function and error boundary): no start-up per case
+    path = write(tmp_path, lq_text(mpc))
+    result = CliRunner().invoke(app, ["mpc", str(path), "--out", str(tmp_path / "r")],
+                                env={"COLUMNS": "200", "NO_COLOR": "1"})
+    text = " ".join(result.output.split())
+    assert result.exit_code == 2, result.output
+    assert f"`{key}`" in text and words in text and "p.toml" in text
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    assert not (tmp_path / "r").exists()
+
+
+def test_runs_writes_one_row_per_seed(tmp_path):
+    path = write(tmp_path, lq_text(GOOD))
+    proc = run_mpdopt("mpc", path, "--out", tmp_path / "r", "--runs", "3", "--json",
+                      cwd=tmp_path)
+    summary = json.loads(proc.stdout)
+    header, rows = read_csv(tmp_path / "r" / "runs.csv")
+    assert len(rows) == 3
+    assert [int(r[header.index("seed")]) for r in rows] == [0, 1, 2]
+    costs = [float(r[header.index("closed_loop_cost")]) for r in rows]
+    assert len(set(costs)) == 3  # each seed its own noise
+    assert summary["runs"][0]["closed_loop_cost"] == summary["closed_loop_cost"] == costs[0]
+    assert (tmp_path / "r" / "runs.png").stat().st_size > 0
+
+
+def test_ctrl_c_writes_the_partial_loop_and_exits_130(tmp_path):
+    text = lq_text("[mpc]\nsample_time = 0.05\nmax_iter = 50\n", steps=40)
+    path = write(tmp_path, text)
+    proc = subprocess.Popen([str(MPDOPT), "mpc", str(path), "--out", str(tmp_path / "r")],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.time() + 120
+    line = ""
+    while time.time() < deadline and "sample" not in line:
+        line = proc.stderr.readline()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["status"] == 3 and "interrupted" in summary["message"]
+    _, rows = read_csv(tmp_path / "r" / "closed_loop.csv")
+    assert 2 <= len(rows) < 41  # the samples run, and the row where it stopped
+    assert summary["samples"] == len(rows) - 1

@@ -1,0 +1,139 @@
+"""The closed loop through the Python API: Bellman's principle, the plant, noise, mismatch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpdopt_cli import api
+from mpdopt_cli.mpc import run_mpc, write_mpc_results
+from mpdopt_cli.mpc import controller as controller_module
+from mpdopt_cli.mpc.plant import Plant
+from mpdopt_cli.spec import load_problem
+from mpc_problems import lq_text, read_csv, run_mpdopt, write
+
+RK4_PLANT = '[mpc]\nsample_time = 0.4\n[mpc.plant]\nintegrator = "rk4"\n'
+
+
+def _at_samples(t_solve, x_solve, t_loop):
+    """Rows of a solve's trajectory at the loop's times (the first row of a repeated time)."""
+    idx = [int(np.flatnonzero(np.isclose(t_solve, t, rtol=0, atol=1e-12))[0]) for t in t_loop]
+    return x_solve[idx]
+
+
+def test_bellman_shrinking_rk4_reproduces_the_open_loop_optimum(tmp_path):
+    # With no mismatch and no noise, each sample's problem is the tail of the
+    # one solved at t = 0, whose optimum is the tail of the first optimum.
+    path = write(tmp_path, lq_text(RK4_PLANT))
+    # `mpdopt solve`'s own calls (in this process: one command start saved)
+    api.write_results(api.solve(load_problem(path)), tmp_path / "solve", figures=False)
+    run_mpdopt("mpc", path, "--out", tmp_path / "mpc", "-q", cwd=tmp_path)
+    h_s, rows_s = read_csv(tmp_path / "solve" / "trajectory.csv")
+    h_m, rows_m = read_csv(tmp_path / "mpc" / "closed_loop.csv")
+    assert h_m[:4] == ["t", "phase", "x", "v"]
+    assert len(rows_m) == 5 + 1  # one row per sample and one at the end
+    t_s = np.array([float(r[0]) for r in rows_s])
+    x_s = np.array([[float(r[2]), float(r[3])] for r in rows_s])
+    t_m = np.array([float(r[0]) for r in rows_m])
+    x_m = np.array([[float(r[2]), float(r[3])] for r in rows_m])
+    err = np.abs(x_m - _at_samples(t_s, x_s, t_m)).max()
+    assert err <= 1e-6, err
+
+
+@pytest.mark.parametrize("kind", ["two-phase", "smoothed"])
+def test_bellman_on_two_phases_and_with_smoothing(kind):
+    text = lq_text(RK4_PLANT.replace("0.4", "0.2"), phases=2 if kind == "two-phase" else 1,
+                   smoothing=kind == "smoothed")
+    problem = load_problem(_tmp_file(text))
+    prep = api.prepare(problem)
+    reference = api.solve(prep)
+    loop = run_mpc(problem, prep=prep, replay=False)
+    assert loop.status == 0, loop.message
+    err = np.abs(loop.x - _at_samples(reference.t, reference.x, loop.t)).max()
+    assert err <= 1e-6, err
+    # the closed loop's J on the plant is the optimum's J (the same discrete problem)
+    assert loop.closed_loop_cost == pytest.approx(reference.cost, rel=1e-9)
+
+
+def _tmp_file(text, _seen=[]):  # noqa: B006 - a per-session counter
+    import tempfile
+    from pathlib import Path
+    folder = Path(tempfile.mkdtemp(prefix="mpdopt-mpc-test-"))
+    return write(folder, text)
+
+
+def test_plant_dop853_matches_the_closed_form():
+    # x'' = u/mass + d with the plant's mass 2 and d = 0.25: x(t) is a parabola,
+    # and the running cost ½(x² + v²) + ½ 0.1 u² a polynomial in t.
+    text = lq_text('[mpc]\nsample_time = 0.4\n[mpc.plant]\nparameters = { mass = 2.0 }\n'
+                   'initial = { v = 0.5 }\ndisturbance = { v = "0.25" }\n')
+    problem = load_problem(_tmp_file(text))
+    plant = Plant(api.prepare(problem), problem)
+    np.testing.assert_array_equal(plant.x0, [1.0, 0.5])
+    u, t0, h = 0.6, 0.3, 0.7
+    x, dq = plant.advance(plant.x0, np.array([u]), t0, h, 0)
+    a = u / 2.0 + 0.25
+    P = np.polynomial.Polynomial
+    xt, vt = P([1.0, 0.5, a / 2]), P([0.5, a])
+    q = (0.5 * (xt**2 + vt**2) + 0.5 * 0.1 * u**2).integ()
+    np.testing.assert_allclose(x, [xt(h), vt(h)], rtol=0, atol=1e-10)
+    assert dq == pytest.approx(q(h) - q(0), rel=1e-10)
+    # the model's own grid (one RK4 step): exact for a parabola
+    rk4 = Plant(api.prepare(problem), problem)
+    rk4.integrator = "rk4"
+    x4, _ = rk4.advance(plant.x0, np.array([u]), t0, h, 0)
+    np.testing.assert_allclose(x4, [xt(h), vt(h)], rtol=0, atol=1e-13)
+
+
+NOISY = ('[mpc]\nsample_time = 0.4\nmax_iter = 5\n[mpc.plant]\nparameters = { mass = 1.2 }\n'
+         'disturbance = { v = "0.2*sin(3*t)" }\nprocess_noise = { v = 0.05 }\n'
+         'measurement_noise = { x = 0.01, v = 0.01 }\nseed = 7\n')
+
+
+def test_same_seed_same_closed_loop_csv(tmp_path):
+    problem = load_problem(write(tmp_path, lq_text(NOISY)))
+    prep = api.prepare(problem)
+    tables = []
+    for k, seed in enumerate((None, None, 8)):
+        folder = write_mpc_results(run_mpc(problem, prep=prep, seed=seed, replay=False),
+                                   tmp_path / f"r{k}", figures=False)
+        header, rows = read_csv(folder / "closed_loop.csv")
+        drop = header.index("solve_s")
+        tables.append([r[:drop] + r[drop + 1:] for r in rows])
+    assert tables[0] == tables[1]
+    assert tables[0] != tables[2]  # another seed, other noise
+    assert "x_measured" in header
+
+
+MISMATCH = ('[mpc]\nsample_time = 0.2\nmax_iter = 10\n[mpc.plant]\nparameters = { mass = 1.5 }\n'
+            'disturbance = { v = "-0.3" }\n')
+
+
+def test_closed_loop_corrects_a_mismatched_plant():
+    problem = load_problem(_tmp_file(lq_text(MISMATCH)))
+    loop = run_mpc(problem)
+    assert loop.status == 0, loop.message
+    (res,) = loop.final_residuals
+    # measured: closed loop 0.135, open-loop replay 0.656 (4.9 times smaller; the
+    # last sample's drift cannot be corrected inside that sample)
+    assert res["closed_loop"] < res["open_loop"] / 3, res
+    assert loop.closed_loop_cost < loop.open_loop_cost
+
+
+def test_a_failed_solve_falls_back_to_the_shifted_plan(monkeypatch):
+    problem = load_problem(_tmp_file(lq_text(NOISY)))
+    real = api.solve
+    calls = []
+
+    def failing(prep, **kw):
+        result = real(prep, **kw)
+        calls.append(1)
+        if len(calls) == 3:  # the third sample's solve "blows up"
+            result.status, result.cost = 2, float("inf")
+        return result
+
+    monkeypatch.setattr(controller_module.api, "solve", failing)
+    loop = run_mpc(problem, replay=False)
+    assert loop.failures == 1 and loop.failed[2] and loop.status == 1
+    assert "1 of 5 solves failed" in loop.message
+    assert len(loop.t) == 6  # the loop still ran to its end
