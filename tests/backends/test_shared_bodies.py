@@ -81,10 +81,13 @@ def test_shared_kernels_give_the_reference_cost_and_gradient():
     assert J == pytest.approx(a.cost, rel=1e-12)
     assert np.max(np.abs(gU - np.concatenate(a.grad_u))) <= 1e-12 * np.max(np.abs(gU))
     # one compiled body: each kernel compiled for the one float signature the
-    # six phases share (and complex for H·p, not called here)
+    # six phases share (and complex for H·p, not called here).  The kernels
+    # are compiled as callees of the fused sweep: with the sweep's machine
+    # code loaded from a warm cache they are never compiled on their own, so
+    # a count of none is as right as one; two would be a second compile.
     mod = fast.backend.module
     assert all(getattr(mod, f"forward_{i}") is mod.forward_0 for i in range(P))
-    assert len(mod.forward_0.signatures) == 1 and len(mod.forward_nt_0.signatures) == 1
+    assert len(mod.forward_0.signatures) <= 1 and len(mod.forward_nt_0.signatures) <= 1
 
     # The stagewise kernels, with the durations as states: the phase index is
     # a run-time input, so one compiled stage_real serves the six phases and
@@ -101,6 +104,6 @@ def test_shared_kernels_give_the_reference_cost_and_gradient():
     assert np.max(np.abs(gu - np.concatenate(a.grad_u))) <= 1e-12 * np.max(np.abs(gu))
     dT = kern.gx[:, 2:].sum(axis=0) + kern.time_weight
     assert np.max(np.abs(dT - a.grad_T)) <= 1e-12 * np.max(np.abs(a.grad_T))
-    assert len(kern.module.stage_real_0.signatures) == 1
+    assert len(kern.module.stage_real_0.signatures) <= 1  # a callee too, as above
     assert all(getattr(kern.module, f"stage_real_{i}") is kern.module.stage_real_0
                for i in range(P))
