@@ -7,13 +7,6 @@ The command ``mpdopt`` and this API do the same things::
     write_results(result, "results/rover")
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("mpdopt")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0"
-
 _LAZY = {
     **dict.fromkeys(["evaluate_controls", "prepare", "read_results", "solve", "solve_many",
                      "write_results"], ".api"),
@@ -27,9 +20,22 @@ __all__ = ["__version__", "load_problem", "prepare", "solve", "solve_many", "wri
            "MpdoptError", "ProblemError", "SolverError"]
 
 
+def _version() -> str:
+    # importlib.metadata costs more to import than the whole of `mpdopt --help`
+    # needs otherwise; only --version and the results folder ask for it.
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("mpdopt")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "0.0.0"
+
+
 def __getattr__(name: str):
     # The API is imported on first use: `import mpdopt_cli` (and the console
     # script's start) loads no numeric library until something needs it.
+    if name == "__version__":
+        value = globals()["__version__"] = _version()
+        return value
     if name in _LAZY:
         from importlib import import_module
         value = getattr(import_module(_LAZY[name], __name__), name)

@@ -1,4 +1,9 @@
-"""The ``mpdopt`` command: wiring of the typer commands only."""
+"""The ``mpdopt`` command: wiring of the typer commands only.
+
+Each command imports its module when it runs, not here: ``mpdopt --help``,
+``schema`` and ``check`` then start without numba, scipy's optimisers or
+matplotlib, which only ``solve``, ``batch`` and ``plot`` need.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +12,6 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import __version__
-from .commands.batch import batch_command
-from .commands.check import check_command
-from .commands.plot import plot_command
-from .commands.schema import schema_command
-from .commands.solve import solve_command
 
 # Help text is plain text: with rich markup on, a bracketed word such as
 # `[output]` or `[solver]` (the file's tables) would be taken for a style tag
@@ -32,6 +31,7 @@ SetOption = Annotated[Optional[list[str]], typer.Option(
 
 def _version(value: bool) -> None:
     if value:
+        from . import __version__
         print(f"mpdopt {__version__}")
         raise typer.Exit(0)
 
@@ -66,6 +66,7 @@ def solve(file: ProblemFile, overrides: SetOption = None,
 
     Example: mpdopt solve problems/cartpole-swingup.toml --out results/cp --set phases[0].steps=200
     """
+    from .commands.solve import solve_command
     solve_command(file, out, overrides or [], method, max_iter, backend, init, quiet, as_json)
 
 
@@ -75,6 +76,7 @@ def check(file: ProblemFile, overrides: SetOption = None) -> None:
 
     Example: mpdopt check problems/rover-upright.toml
     """
+    from .commands.check import check_command
     check_command(file, overrides or [])
 
 
@@ -87,6 +89,7 @@ def plot(folders: Annotated[list[Path], typer.Argument(help="One or more results
 
     Example: mpdopt plot results/rover-upright results/rover-upright-smooth
     """
+    from .commands.plot import plot_command
     plot_command(folders, out)
 
 
@@ -96,6 +99,7 @@ def schema() -> None:
 
     Example: mpdopt schema > problem.schema.json
     """
+    from .commands.schema import schema_command
     schema_command()
 
 
@@ -141,6 +145,7 @@ def batch(paths: Annotated[list[Path], typer.Argument(
 
     Example: mpdopt batch problems/ --out results/ci --junit results/ci/junit.xml
     """
+    from .commands.batch import batch_command
     batch_command(paths, out, jobs, junit, sweeps or [], overrides or [], method, max_iter,
                   backend, figures, dask, quiet, timeout)
 

@@ -1,16 +1,44 @@
-"""``mpdopt check FILE``: validate and compile only; exit 0 or 2."""
+"""``mpdopt check FILE``: validate and compile only; exit 0 or 2.
+
+``check`` refuses exactly the files that ``mpdopt solve FILE`` would refuse
+before it starts optimising (exit 2, the same message), and compiles
+nothing with numba: the kernels of the compiled backend are built, or
+loaded from the cache, by the first solve.  What solve checks before its
+first iteration, in its order, and where ``check`` does the same:
+
+1. the file and its ``--set`` overrides (:func:`~mpdopt_cli.spec.load_problem`);
+2. the file's results folder ``[output] dir``
+   (:func:`~mpdopt_cli.report.folder.check_results_folder`);
+3. the symbolic model and its derivatives (:func:`~mpdopt_cli.symbolic.build_model`,
+   :func:`~mpdopt_cli.symbolic.compile_model`: parsing, parameter values, the
+   mass matrix, the compile-cost limit, code generation);
+4. the decision layout (:class:`~mpdopt_cli.backends.layout.Layout`: durations that
+   cannot sum to the horizon), on the numpy reference, which compiles nothing;
+5. the animation table (:func:`~mpdopt_cli.report.animation.plan_animation`);
+6. whether the file's method applies (``method = "ddp"``, see :func:`_ddp_refusal`).
+
+The backend name and every ``[solver]`` value are checked by the file's
+schema in step 1.  Not checked: the default folder ``results/<name>`` that a
+solve without ``--out`` or ``[output] dir`` writes, which depends on where
+and how solve is run, not on the file.
+"""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
+import numpy as np
 import sympy as sp
 from rich import box
 from rich.table import Table
 
-from .. import api
+from ..backends.layout import Layout
+from ..backends.numpy_backend import NumpyBackend
 from ..console import err, error_boundary, out, plain
+from ..errors import ProblemError
 from ..spec import load_problem
+from ..symbolic import build_model, compile_model
 from ..symbolic.codegen import as_expr
 from ..symbolic.compile import explicit_rhs
 
@@ -19,18 +47,80 @@ def _ops(expr) -> int:
     return int(sp.count_ops(as_expr(expr)))
 
 
+def _ddp_refusal(layout) -> str | None:
+    """Why method "ddp" cannot run on ``layout``, or None when it can.
+
+    The test of :func:`mpdopt_cli.optimize.ddp.applicable` (a test holds the
+    two equal): that module loads numba, which ``check`` does not need.
+    """
+    if layout.node_controls:
+        return "it works on the model's inputs, and bounded smoothed controls are node values"
+    if layout.m == 0:
+        return "the problem has no controls"
+    return None
+
+
+def _backend_name(requested: str) -> str:
+    """The backend a solve would use (``"auto"``: numba where it is installed)."""
+    if requested != "auto":
+        return requested
+    from importlib.util import find_spec  # finds numba without importing it
+    return "numba" if find_spec("numba") is not None else "numpy"
+
+
+def validate(file: Path, overrides: list[str]):
+    """Everything ``mpdopt solve FILE`` checks before it optimises.
+
+    Returns
+    -------
+    problem : Problem
+    compiled : CompiledModel
+    layout : Layout
+        Over the numpy reference backend.
+    method : str
+        The method a solve would run ("auto" resolved).
+
+    Raises
+    ------
+    ProblemError
+        The first mistake, as ``mpdopt solve`` reports it.
+    """
+    problem = load_problem(file, overrides)
+    if problem.output.dir:
+        # The report modules load matplotlib: imported only where needed.
+        from ..report.folder import check_results_folder
+        check_results_folder(problem.output.dir, file=problem.source, key="output.dir")
+    compiled = compile_model(build_model(problem))
+    sym = compiled.symbolic
+    bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
+    layout = Layout(NumpyBackend(compiled), node_controls=sym.smoothing and bounded)
+    if not isinstance(problem.output.animation, bool):
+        from ..report.animation import plan_animation
+        plan_animation(problem.output.animation, list(problem.states), sym.parameters,
+                       file=problem.source)
+    why = _ddp_refusal(layout)
+    method = problem.solver.method
+    if method == "ddp" and why is not None:
+        raise ProblemError(f'method "ddp" does not apply: {why}; use "lbfgs"',
+                           path="solver.method")
+    if method == "auto":
+        method = "ddp" if why is None else "lbfgs"
+    return problem, compiled, layout, method
+
+
 def check_command(file: Path, overrides: list[str]) -> None:
     with error_boundary():
-        problem = load_problem(file, overrides)
-        prep = api.prepare(problem)
-        sym = prep.compiled.symbolic
+        start = time.perf_counter()
+        problem, compiled, _, method = validate(file, overrides)
+        seconds = time.perf_counter() - start
+        sym = compiled.symbolic
         # Everything below names what the file declares: printed as plain
         # text, never as markup, with control characters made visible.
         def say(text: str) -> None:
             out.print(plain(text))
 
-        say(f"{problem.name}: valid, compiled in {prep.compile_s:.2f} s "
-            f"({prep.backend.name} backend)")
+        say(f"{problem.name}: valid, compiled in {seconds:.2f} s (a solve runs {method} "
+            f"on the {_backend_name(problem.solver.backend)} backend)")
         say(f"states   ({len(sym.state_names)}): {', '.join(sym.state_names)}")
         say(f"controls ({len(sym.control_names)}): {', '.join(sym.control_names) or '-'}"
             + ("  [smoothing on: optimised inputs are the rates "
