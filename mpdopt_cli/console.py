@@ -168,6 +168,7 @@ def summary_table(result, folder) -> Table:
              ("wall time", f"{result.wall_time_s:.2f} s "
                            f"(compile {result.timings.get('compile_s', 0):.2f} s)"),
              ("method", f"{result.method} / {result.line_search} ({result.backend})"),
+             *constraint_rows(result),
              ("status", ("converged: " if result.success else "NOT converged: ")
               + result.message.removeprefix("converged: ")),
              ("results", str(folder))]
@@ -175,3 +176,48 @@ def summary_table(result, folder) -> Table:
     for label, value in rows:
         table.add_row(plain(label), plain(value))
     return table
+
+
+#: Rows of the end table for constraints; the rest are in summary.json.
+MAX_CONSTRAINT_ROWS = 20
+
+
+def constraint_rows(result) -> list[tuple[str, str]]:
+    """The end table's rows for hard constraints (none without them).
+
+    One row for them all (the largest violation, the augmented-Lagrangian
+    updates, whether a penalty reached its cap), then one per constraint:
+    its name, phase, largest violation, where (phase and time), active
+    nodes and largest multiplier.
+    """
+    violation = getattr(result, "constraint_violation", None)
+    if violation is None:
+        return []
+    entries = list(getattr(result, "constraints", None) or [])
+    outer = getattr(result, "outer_iterations", None)
+    head = f"largest violation {violation:.3e}"
+    if outer is not None:
+        head += f", {outer} multiplier updates"
+    if getattr(result, "penalty_capped", False):
+        head += ", penalty capped (see docs/constraints.md)"
+    rows = [("constraints", head)]
+    for entry in entries[:MAX_CONSTRAINT_ROWS]:
+        worst = entry.get("max_violation")
+        at = entry.get("t_max_violation")
+        where = "" if at is None else f" at {entry.get('phase')}, t = {float(at):.4g} s"
+        rows.append((f"  {entry.get('name')} ({entry.get('phase')})",
+                     f"violation {_number(worst, '.3e')}{where}; "
+                     f"{_count(entry.get('active_nodes'), 'active node')}; "
+                     f"|multiplier| <= {_number(entry.get('multiplier_max'), '.3g')}"))
+    if len(entries) > MAX_CONSTRAINT_ROWS:
+        rows.append(("  ...", f"{len(entries) - MAX_CONSTRAINT_ROWS} more in summary.json"))
+    return rows
+
+
+def _number(value, spec: str) -> str:
+    return "n/a" if value is None else format(float(value), spec)
+
+
+def _count(value, what: str) -> str:
+    n = int(value or 0)
+    return f"{n} {what}{'' if n == 1 else 's'}"

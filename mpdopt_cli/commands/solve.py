@@ -14,7 +14,8 @@ from ..console import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, Progress, err,
                        error_boundary, summary_table)
 from ..errors import MpdoptError, ProblemError
 from ..report.animation import plan_animation
-from ..report.csv import TRAJECTORY_NAME, write_trajectory
+from ..report.csv import (CONSTRAINTS_NAME, TRAJECTORY_NAME, has_constraints,
+                          write_constraints, write_trajectory)
 from ..report.folder import check_results_folder
 from ..report.summary import SUMMARY_NAME, write_summary
 from ..spec import load_problem
@@ -52,12 +53,15 @@ def _save_elsewhere(result, folder: Path, error: OSError) -> MpdoptError:
     try:
         spare = Path(tempfile.mkdtemp(prefix=f"mpdopt-{result.problem}-"))
         write_trajectory(result, spare / TRAJECTORY_NAME)
+        if has_constraints(result):
+            write_constraints(result, spare / CONSTRAINTS_NAME)
         write_summary(result, spare / SUMMARY_NAME)
     except OSError:
         return MpdoptError(f"{folder}: the results could not be written ({reason}), "
                            "nor saved in a temporary folder")
+    saved = ", ".join(p.name for p in sorted(spare.iterdir()))
     return MpdoptError(f"{folder}: the results folder could not be written ({reason}); "
-                       f"{SUMMARY_NAME} and {TRAJECTORY_NAME} were saved in {spare}")
+                       f"{saved} were saved in {spare}")
 
 
 def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | None = None,

@@ -1,4 +1,5 @@
-"""The report's figures: ``cost.png``, ``states.png`` and ``controls.png``.
+"""The report's figures: ``cost.png``, ``states.png``, ``controls.png`` and,
+for a problem with hard constraints, ``constraints.png``.
 
 Every figure is a :class:`matplotlib.figure.Figure` drawn on its own
 :class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`: pyplot is never
@@ -29,6 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.transforms import blended_transform_factory
 
+from mpdopt_cli.report.csv import has_constraints
 from mpdopt_cli.result import Result
 
 Run = tuple[str | None, Result]
@@ -41,6 +43,11 @@ HEAD_IN = 0.7
 TIME_LABEL = "t [s]"
 BOUNDARY_STYLE = {"color": "0.45", "linestyle": "--", "linewidth": 0.9}
 FIGURE_NAMES = ("cost.png", "states.png", "controls.png")
+CONSTRAINTS_FIGURE = "constraints.png"
+#: Bounds (states.png and constraints.png): red dashed lines.
+BOUND_STYLE = {"color": "C3", "linestyle": "--", "linewidth": 1.1}
+#: Most panels of constraints.png; the rest are named in the figure, not drawn.
+MAX_CONSTRAINT_PANELS = 12
 #: Characters of a name drawn in a figure; a longer one is cut with "...".
 MAX_LABEL = 40
 
@@ -283,6 +290,7 @@ def draw_states(runs: Sequence[Run], path: Path) -> Path:
             for i, name in enumerate(res.state_names):
                 axes[names.index(name)].plot(res.t, x[:, i], **line,
                                              label=plain_label(label) if i == 0 else None)
+        _state_bounds(runs, names, axes)
         for ax, name in zip(axes, names):
             ax.set_ylabel(axis_label(name))
         axes[-1].set_xlabel(TIME_LABEL)
@@ -340,9 +348,208 @@ def draw_controls(runs: Sequence[Run], path: Path) -> Path:
     return save_figure(fig, path)
 
 
+def _finite_values(values) -> np.ndarray:
+    a = np.asarray(values, dtype=float).reshape(-1)
+    return a[np.isfinite(a)]
+
+
+def _on_scale(bound: float, values: np.ndarray) -> bool:
+    """Whether a finite ``bound`` is near enough to ``values`` to be drawn.
+
+    A bound far from everything drawn (an inactive ``x >= -1000`` beside an
+    x of order 1) would squash the curve into a flat line; it is named in
+    the axis instead.  Near means within twice the values' spread (or, for
+    values that hardly vary, 50 % of their magnitude) of their range.
+    """
+    if not math.isfinite(bound):
+        return False
+    if values.size == 0:
+        return True
+    lo, hi = float(values.min()), float(values.max())
+    reach = 2.0 * max(hi - lo, 0.5 * max(abs(lo), abs(hi)), 1e-12)
+    return lo - reach <= bound <= hi + reach
+
+
+def _state_bounds(runs: Sequence[Run], names: list[str], axes: Sequence[Axes]) -> None:
+    """Draw every run's finite state bounds on its state's axis (dashed)."""
+    drawn: set[tuple[str, float]] = set()
+    for _, res in runs:
+        bounds = getattr(res, "constraint_state_bounds", None) or {}
+        for name, pair in bounds.items():
+            if name not in names:
+                continue
+            ax = axes[names.index(name)]
+            i = res.state_names.index(name) if name in res.state_names else None
+            values = (np.zeros(0) if i is None else
+                      _finite_values(np.asarray(res.x, dtype=float).reshape(len(res.t), -1)[:, i]))
+            for bound in pair:
+                bound = float(bound)
+                if (name, bound) in drawn or not math.isfinite(bound):
+                    continue
+                drawn.add((name, bound))
+                if _on_scale(bound, values):
+                    ax.axhline(bound, **BOUND_STYLE)
+                else:
+                    _off_scale_note(ax, f"bound {bound:.6g} off scale")
+
+
+def _off_scale_note(ax: Axes, text: str) -> None:
+    old = getattr(ax, "_mpdopt_note", None)
+    text = text if old is None else f"{old.get_text()}; {text}"
+    if old is not None:
+        old.remove()
+    ax._mpdopt_note = ax.text(0.995, 0.03, text, transform=ax.transAxes, ha="right",
+                              va="bottom", fontsize=7.5, color="C3", parse_math=False)
+
+
+def active_mask(entry: dict) -> np.ndarray:
+    """The nodes of one constraint counted in its ``active_nodes``.
+
+    An equality (kind ``point`` or ``guard``) is active at every node.  An
+    inequality is active where g is within ``constraint_tol`` of a finite
+    bound; the tolerance is not part of a results folder, so these are the
+    ``active_nodes`` nodes nearest a finite bound, the same nodes the count
+    was made of (the nearest ones are exactly those within any distance).
+    """
+    g = np.asarray(entry.get("g", ()), dtype=float)
+    nodes = g.shape[0] if g.ndim else 0
+    if entry.get("kind") in ("point", "guard"):
+        return np.ones(nodes, dtype=bool)
+    count = int(entry.get("active_nodes") or 0)
+    mask = np.zeros(nodes, dtype=bool)
+    bounds = [float(b) for b in (entry.get("lower", -math.inf), entry.get("upper", math.inf))
+              if b is not None and math.isfinite(float(b))]
+    if count <= 0 or not bounds or nodes == 0:
+        return mask
+    gap = np.min([np.abs(g.reshape(nodes, -1) - b).max(axis=1) for b in bounds], axis=0)
+    gap = np.where(np.isfinite(gap), gap, np.inf)
+    mask[np.argsort(gap, kind="stable")[:min(count, nodes)]] = True
+    return mask
+
+
+def _panels(runs: Sequence[Run]) -> list[str]:
+    """Constraint names in order of first appearance (one panel each: a
+    constraint defined in several phases, such as a state bound, is drawn
+    across all of them in one panel)."""
+    names: list[str] = []
+    for _, res in runs:
+        for entry in getattr(res, "constraints", None) or []:
+            if str(entry["name"]) not in names:
+                names.append(str(entry["name"]))
+    return names
+
+
+def _panel_title(entries: list[dict]) -> str:
+    first = entries[0]
+    worst = max((float(e.get("max_violation") or 0.0) for e in entries), default=0.0)
+    mult = max((float(e.get("multiplier_max") or 0.0) for e in entries), default=0.0)
+    active = sum(int(e.get("active_nodes") or 0) for e in entries)
+    return (f"{_short(first['name'], 60)}  ({first.get('kind', '?')}):  largest violation "
+            f"{worst:.2e}, {active} active node{'' if active == 1 else 's'}, "
+            f"|multiplier| <= {mult:.3g}")
+
+
+def _draw_constraint(ax: Axes, entries: list[dict], j: int, runs: Sequence[Run],
+                     label: str | None) -> None:
+    """One run's pieces of one constraint: g(t), its bounds, its active nodes.
+
+    ``label`` None draws without legend entries (they are made once, on the
+    first panel)."""
+    color = _color(j)
+    legend = label is not None
+    ring_label = "active node" if legend and j == 0 else None
+    for n, entry in enumerate(entries):
+        t = np.asarray(entry["t"], dtype=float).reshape(-1)
+        g = np.asarray(entry["g"], dtype=float).reshape(t.size, -1)
+        single = t.size == 1
+        for c in range(g.shape[1]):
+            ax.plot(t, g[:, c], color=color, linestyle=_dash(j, runs), linewidth=1.4,
+                    marker="o" if single or t.size <= 30 else None, markersize=4,
+                    clip_on=not single,  # a point at the horizon's end stays whole
+                    label=plain_label(label) if n == 0 and c == 0 else None)
+        mask = active_mask(entry)
+        if mask.any():
+            rows = np.flatnonzero(mask)
+            for c in range(g.shape[1]):
+                ax.plot(t[rows], g[rows, c], linestyle="none", marker="o", markersize=6,
+                        markerfacecolor="none", markeredgecolor="k", markeredgewidth=0.9,
+                        clip_on=False, label=ring_label)
+                ring_label = None
+        values = _finite_values(g)
+        bound_label = "bound" if legend and j == 0 and n == 0 else None
+        for side in ("lower", "upper"):
+            bound = float(entry.get(side, math.inf if side == "upper" else -math.inf))
+            if not math.isfinite(bound):
+                continue
+            if not _on_scale(bound, values):
+                _off_scale_note(ax, f"{side} = {bound:.6g} off scale")
+                continue
+            if single or entry.get("lower") == entry.get("upper"):
+                ax.axhline(bound, **BOUND_STYLE, label=bound_label)
+            else:
+                ax.hlines(bound, t.min(), t.max(), **BOUND_STYLE, label=bound_label)
+            bound_label = None
+
+
+def draw_constraints(runs: Sequence[Run], path: Path) -> Path:
+    """``constraints.png``: each hard constraint's g(t) against its bounds.
+
+    One panel per constraint name (at most :data:`MAX_CONSTRAINT_PANELS`;
+    the figure says how many more there are, all of them are in
+    ``constraints.csv``), over a shared time axis with the switch times
+    marked: g at the nodes, its finite bounds as red dashed lines (for an
+    equality, the target 0), the active nodes ringed.
+
+    Parameters
+    ----------
+    runs : sequence of (label or None, Result)
+        One run, or several to overlay (constraints matched by name).
+    path : Path
+        The PNG to write.
+    """
+    names = _panels(runs)
+    shown = names[:MAX_CONSTRAINT_PANELS]
+    fig, axes = new_figure(len(shown))
+    if not shown:
+        _no_data(axes[0], "no hard constraints")
+    else:
+        for j, (label, res) in enumerate(runs):
+            entries = getattr(res, "constraints", None) or []
+            for p, (ax, name) in enumerate(zip(axes, shown)):
+                own = [e for e in entries if str(e["name"]) == name and "g" in e]
+                if own:
+                    text = "g" if len(runs) == 1 else (label or f"run {j + 1}")
+                    _draw_constraint(ax, own, j, runs, text if p == 0 else None)
+        for ax, name in zip(axes, shown):
+            own = [e for _, r in runs[:1] for e in getattr(r, "constraints", None) or []
+                   if str(e["name"]) == name]
+            if own:
+                # The top panel's title clears the phase names above it.
+                pad = 18.0 if ax is axes[0] and len(runs[0][1].phases) > 1 else 4.0
+                ax.set_title(_panel_title(own), fontsize=9, loc="left", pad=pad,
+                             parse_math=False)
+            ax.set_ylabel("g")
+        axes[-1].set_xlabel(TIME_LABEL)
+        axes[0].set_xlim(*_time_range(runs))
+        _mark_phases(fig, axes, runs)
+        if len(runs) == 1:
+            axes[0].legend(loc="best", fontsize=8, framealpha=0.8)
+    title = _title(runs, "hard constraints")
+    if len(names) > len(shown):
+        title += (f"\n({len(names) - len(shown)} more constraints not drawn; "
+                  f"all are in constraints.csv)")
+    fig.suptitle(title)
+    _legend(fig, runs)
+    return save_figure(fig, path)
+
+
 def draw_figures(runs: Sequence[Run], folder: Path) -> list[Path]:
-    """Write ``cost.png``, ``states.png`` and ``controls.png`` into ``folder``."""
+    """Write ``cost.png``, ``states.png``, ``controls.png`` and, when a run
+    has hard constraints, ``constraints.png`` into ``folder``."""
     folder = Path(folder)
-    return [draw_cost(runs, folder / "cost.png"),
-            draw_states(runs, folder / "states.png"),
-            draw_controls(runs, folder / "controls.png")]
+    paths = [draw_cost(runs, folder / "cost.png"),
+             draw_states(runs, folder / "states.png"),
+             draw_controls(runs, folder / "controls.png")]
+    if any(has_constraints(res) for _, res in runs):
+        paths.append(draw_constraints(runs, folder / CONSTRAINTS_FIGURE))
+    return paths

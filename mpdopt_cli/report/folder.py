@@ -33,7 +33,9 @@ import numpy as np
 
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.report.animation import ANIMATION_NAME, render_animation
-from mpdopt_cli.report.csv import TRAJECTORY_NAME, read_trajectory, write_trajectory
+from mpdopt_cli.report.csv import (CONSTRAINTS_NAME, TRAJECTORY_NAME, has_constraints,
+                                   read_constraints, read_trajectory, write_constraints,
+                                   write_trajectory)
 from mpdopt_cli.report.figures import draw_figures
 from mpdopt_cli.report.summary import SUMMARY_NAME, read_summary, write_summary
 from mpdopt_cli.result import PhaseResult, Result
@@ -44,8 +46,8 @@ COMPARISON_NAME = "comparison"
 #: these (and ``summary.json`` among them) is mpdopt's own and may be
 #: replaced; anything else in it means the folder is the user's.
 RESULT_FILES = frozenset({
-    SUMMARY_NAME, TRAJECTORY_NAME, ANIMATION_NAME, "cost.png", "states.png",
-    "controls.png", "constraints.png", "closed_loop.csv", "closed_loop_states.png",
+    SUMMARY_NAME, TRAJECTORY_NAME, ANIMATION_NAME, CONSTRAINTS_NAME, "cost.png",
+    "states.png", "controls.png", "constraints.png", "closed_loop.csv", "closed_loop_states.png",
     "closed_loop_controls.png", "solve_times.png", "runs.csv", "runs.png"})
 
 #: Temporary siblings: ``.NAME.tmp-PID-HEX`` (being written) and
@@ -268,9 +270,11 @@ def write_results(result: Result, folder: str | Path, *, figures: bool = True,
                   on_warning: ReportWarning | None = None) -> Path:
     """Write the results folder of section 3 of the contract.
 
-    Writes ``trajectory.csv``, ``cost.png``, ``states.png``, ``controls.png``,
-    ``animation.gif`` when the problem has an ``[output.animation]`` table,
-    and last ``summary.json``, with its timings final.
+    Writes ``trajectory.csv``, ``constraints.csv`` and ``constraints.png``
+    when the problem has hard constraints, ``cost.png``, ``states.png``,
+    ``controls.png``, ``animation.gif`` when the problem has an
+    ``[output.animation]`` table, and last ``summary.json``, with its
+    timings final.
 
     Parameters
     ----------
@@ -312,6 +316,8 @@ def write_results(result: Result, folder: str | Path, *, figures: bool = True,
         tmp.mkdir()
         try:
             write_trajectory(result, tmp / TRAJECTORY_NAME)
+            if has_constraints(result):
+                write_constraints(result, tmp / CONSTRAINTS_NAME)
             errors: list[str] = []
             if figures:
                 _draw("the figures", lambda: draw_figures([(None, result)], tmp), errors,
@@ -436,7 +442,7 @@ def read_results(folder: str | Path) -> Result:
         raise ProblemError(f"{TRAJECTORY_NAME} {err}", file=folder) from err
     converged = bool(data.get("converged", False))
     try:
-        return Result(
+        result = Result(
             problem=str(data["problem"]), success=converged,
             status=int(data.get("status", 0 if converged else 1)),
             message=str(data.get("message", "")), nit=int(data.get("iterations", 0)),
@@ -462,6 +468,41 @@ def read_results(folder: str | Path) -> Result:
     except (TypeError, ValueError, AttributeError) as err:
         raise ProblemError(f"{SUMMARY_NAME} has a value of the wrong type: {err}",
                            file=folder) from err
+    _read_constraints(result, data, folder)
+    return result
+
+
+def _read_constraints(result: Result, data: dict[str, Any], folder: Path) -> None:
+    """Set the hard-constraint fields of ``result`` from the summary and
+    ``constraints.csv`` (nothing when the summary has no ``constraints``)."""
+    if data.get("constraint_violation", None) is None and "constraints" not in data:
+        return
+    listed = data.get("constraints")
+    if not isinstance(listed, list) or not all(
+            isinstance(e, dict) and isinstance(e.get("name"), str)
+            and isinstance(e.get("phase"), str) for e in listed):
+        raise ProblemError(f"{SUMMARY_NAME}: `constraints` must be a list of objects with "
+                           f"a `name` and a `phase`, not {show_json(listed)}", file=folder,
+                           path="constraints")
+    entries: list[dict[str, Any]] = []
+    if listed:
+        try:
+            entries = read_constraints(folder / CONSTRAINTS_NAME, listed)
+        except FileNotFoundError as err:
+            raise ProblemError(f"{SUMMARY_NAME} lists hard constraints but the folder has "
+                               f"no {CONSTRAINTS_NAME}", file=folder) from err
+        except (OSError, ValueError) as err:
+            raise ProblemError(f"{CONSTRAINTS_NAME} {err}", file=folder) from err
+    try:
+        result.constraint_violation = _number(data.get("constraint_violation"))
+        result.outer_iterations = int(data.get("outer_iterations", 0) or 0)
+    except (TypeError, ValueError) as err:
+        raise ProblemError(f"{SUMMARY_NAME} has a value of the wrong type: {err}",
+                           file=folder) from err
+    result.constraints = entries
+    result.constraint_state_bounds = {
+        e["state"]: (e["lower"], e["upper"]) for e in entries if e.get("state")}
+    result.penalty_capped = bool(data.get("penalty_capped", False))
 
 
 def _labels(folders: Sequence[Path], results: Sequence[Result]) -> list[str]:

@@ -22,6 +22,11 @@ SUMMARY_NAME = "summary.json"
 #: The timings every summary carries (section 3 of the contract), in seconds.
 TIMING_KEYS = ("load_s", "compile_s", "solve_s", "write_s")
 
+#: The keys of each entry of ``constraints`` (section 6 of the contract), in
+#: this order; the node arrays a Result carries beside them are not written.
+CONSTRAINT_KEYS = ("name", "kind", "phase", "max_violation", "t_max_violation",
+                   "active_nodes", "multiplier_max")
+
 
 def json_safe(value: Any) -> Any:
     """Return ``value`` as plain JSON types, non-finite floats as ``None``.
@@ -79,7 +84,49 @@ def summary_dict(result: Result, *, write_s: float | None = None) -> dict[str, A
     for key in TIMING_KEYS:
         timings.setdefault(key, None)
     data["timings"] = timings
+    data.update(constraint_summary(result))
     return json_safe(data)
+
+
+def constraint_summary(result: Result) -> dict[str, Any]:
+    """The hard-constraint keys of ``summary.json`` (section 6 of the contract).
+
+    Parameters
+    ----------
+    result : Result
+        The solve's outcome.  ``constraint_violation`` None (or absent) means
+        the problem has no hard constraints.
+
+    Returns
+    -------
+    dict
+        Empty without hard constraints.  Else ``constraint_violation`` (the
+        largest violation), ``constraints`` (one dict per constraint with
+        exactly :data:`CONSTRAINT_KEYS`), ``penalty_capped`` and
+        ``outer_iterations`` (the augmented-Lagrangian updates).  A phase
+        whose point constraint is hard contributes only its ``terminal``
+        term to ``cost_terms.point``, which is the result's ``point_cost``.
+    """
+    violation = getattr(result, "constraint_violation", None)
+    if violation is None:
+        return {}
+    entries = getattr(result, "constraints", None) or []
+    data: dict[str, Any] = {
+        "constraint_violation": float(violation),
+        "constraints": [{key: _plain(entry.get(key)) for key in CONSTRAINT_KEYS}
+                        for entry in entries]}
+    capped = getattr(result, "penalty_capped", None)
+    if capped is not None:
+        data["penalty_capped"] = bool(capped)
+    outer = getattr(result, "outer_iterations", None)
+    if outer is not None:
+        data["outer_iterations"] = int(outer)
+    return data
+
+
+def _plain(value: Any) -> Any:
+    # numpy scalars from the constraint core become Python numbers.
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def write_summary(result: Result, path: Path, *, write_s: float | None = None) -> Path:
