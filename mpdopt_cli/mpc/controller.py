@@ -102,6 +102,13 @@ class Controller:
         self.mode = self.mpc.mode
         self.max_iter = self.mpc.max_iter if max_iter is None else int(max_iter)
         self.method = prep.method
+        if getattr(prep, "hard", None) is not None:
+            # their node terms are sized to the file's grid, not to a restarted one
+            raise ProblemError("hard constraints (state_bounds, path constraints, hard point "
+                               "constraints) are not supported in the closed loop yet",
+                               file=problem.source, path="mpc",
+                               hint="run the loop on the soft problem (point constraints "
+                                    "as penalties, no state or path bounds)")
         self.feedback = bool(self.mpc.feedback)
         if self.feedback and self.method != "ddp":
             raise ProblemError(f"feedback gains come from the ddp method, but this problem "

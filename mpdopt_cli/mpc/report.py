@@ -180,7 +180,7 @@ def _finish(fig, axes, result: MpcResult, what: str) -> None:
                 ax.axvline(ph.t_end, color="0.45", linestyle="--", linewidth=0.9)
     fig.suptitle(plain_label(f"{result.problem}: {what} ({result.mode}, Ts = "
                              f"{result.sample_time:g} s, seed {result.seed})", 90))
-    fig.legend(loc="outside upper right", fontsize=8, ncols=4)
+    axes[0].legend(fontsize=8, ncols=4, loc="best", framealpha=0.8)
 
 
 def draw_solve_times(result: MpcResult, path: Path) -> Path:
@@ -206,7 +206,7 @@ def draw_solve_times(result: MpcResult, path: Path) -> Path:
     fig.suptitle(plain_label(
         f"{result.problem}: solve times (median {0 if med is None else med * 1e3:.3g} ms, "
         f"{result.deadline_misses} deadline misses)", 90))
-    fig.legend(loc="outside upper right", fontsize=8, ncols=3)
+    ax.legend(fontsize=8, ncols=3, loc="best", framealpha=0.8)
     return save_figure(fig, path)
 
 

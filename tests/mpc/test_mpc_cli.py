@@ -69,3 +69,16 @@ def test_ctrl_c_writes_the_partial_loop_and_exits_130(tmp_path):
     _, rows = read_csv(tmp_path / "r" / "closed_loop.csv")
     assert 2 <= len(rows) < 41  # the samples run, and the row where it stopped
     assert summary["samples"] == len(rows) - 1
+
+
+def test_runs_on_a_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    from mpdopt_cli.commands.mpc import run_mpc_command
+    path = write(tmp_path, lq_text(GOOD))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        code = run_mpc_command(path, out=tmp_path / "r", runs=2, quiet=True,
+                               dask=cluster.scheduler_address)
+    assert code == 0
+    header, rows = read_csv(tmp_path / "r" / "runs.csv")
+    assert [int(r[header.index("seed")]) for r in rows] == [0, 1]

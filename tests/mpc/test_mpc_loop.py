@@ -137,3 +137,46 @@ def test_a_failed_solve_falls_back_to_the_shifted_plan(monkeypatch):
     assert loop.failures == 1 and loop.failed[2] and loop.status == 1
     assert "1 of 5 solves failed" in loop.message
     assert len(loop.t) == 6  # the loop still ran to its end
+
+
+TRACKING = '''name = "tracking"
+states = ["x"]
+controls = ["u"]
+[initial]
+x = 0.0
+[[phases]]
+duration = 1.0
+steps = 10
+[phases.dynamics]
+x = "u"
+[phases.cost]
+Qu = 0.01
+running = "10*(x - sin(2*t))**2"
+[solver]
+method = "lbfgs"
+backend = "numpy"
+max_iter = 200
+continuation = []
+[mpc]
+sample_time = 0.1
+duration = 3.0
+mode = "receding"
+max_iter = 30
+[mpc.plant]
+integrator = "rk4"
+'''
+
+
+def test_receding_tracks_a_reference_in_absolute_time():
+    # `t` in the running cost is the absolute time: every sample's plan tracks
+    # sin(2 t) from its own start, so the plant follows the reference through
+    # the whole 3 s (a reference in time since the sample would be sin(2 (t - t_s))).
+    loop = run_mpc(load_problem(_tmp_file(TRACKING)))
+    assert loop.status == 0, loop.message
+    assert loop.samples == 30 and loop.t[-1] == pytest.approx(3.0)
+    late = loop.t >= 1.0
+    miss = np.abs(loop.x[late, 0] - np.sin(2 * loop.t[late])).max()
+    assert miss < 0.1, miss
+    # the first plan covers 1 s only: replayed (its last control held) it drifts away
+    replay = loop.open_loop
+    assert np.abs(replay.x[-1, 0] - np.sin(2 * replay.t[-1])) > 5 * miss
