@@ -140,8 +140,10 @@ class Progress:
             return
         step = state.get("step", float("nan"))
         stage = state.get("stage")
+        violation = state.get("violation")
         line = (f"iter {state.nit:6d}  J = {state.fun:.10e}  |g| = "
                 f"{state.gradient_norm:.3e}  step = {step:.3e}"
+                + ("" if violation is None else f"  violation = {violation:.2e}")
                 + (f"  (stage {stage})" if stage else ""))
         if self.live:
             self._status.update(plain(line))
@@ -196,6 +198,9 @@ def constraint_rows(result) -> list[tuple[str, str]]:
     entries = list(getattr(result, "constraints", None) or [])
     outer = getattr(result, "outer_iterations", None)
     head = f"largest violation {violation:.3e}"
+    tol = _constraint_tol(result)
+    if tol is not None:
+        head += f" (constraint_tol {tol:g})"
     if outer is not None:
         head += f", {outer} multiplier updates"
     if getattr(result, "penalty_capped", False):
@@ -205,13 +210,20 @@ def constraint_rows(result) -> list[tuple[str, str]]:
         worst = entry.get("max_violation")
         at = entry.get("t_max_violation")
         where = "" if at is None else f" at {entry.get('phase')}, t = {float(at):.4g} s"
-        rows.append((f"  {entry.get('name')} ({entry.get('phase')})",
+        rows.append((f"  {entry.get('name')}",
                      f"violation {_number(worst, '.3e')}{where}; "
                      f"{_count(entry.get('active_nodes'), 'active node')}; "
                      f"|multiplier| <= {_number(entry.get('multiplier_max'), '.3g')}"))
     if len(entries) > MAX_CONSTRAINT_ROWS:
         rows.append(("  ...", f"{len(entries) - MAX_CONSTRAINT_ROWS} more in summary.json"))
     return rows
+
+
+def _constraint_tol(result) -> float | None:
+    """``solver.constraint_tol`` of the problem solved, when the result has it."""
+    solver = getattr(getattr(result, "problem_spec", None), "solver", None)
+    tol = getattr(solver, "constraint_tol", None)
+    return None if tol is None else float(tol)
 
 
 def _number(value, spec: str) -> str:

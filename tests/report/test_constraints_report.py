@@ -11,6 +11,7 @@ import importlib.util
 import io
 import json
 import math
+import types
 from pathlib import Path
 
 import numpy as np
@@ -243,3 +244,23 @@ def test_constrained_examples_load(name):
     from mpdopt_cli.spec import load_problem
     problem = load_problem(ROOT / "problems" / name)
     assert problem.name == Path(name).stem
+
+
+def test_end_table_names_the_tolerance_of_the_problem_solved():
+    res = constrained_result()
+    res.problem_spec = types.SimpleNamespace(solver=types.SimpleNamespace(constraint_tol=1e-8))
+    assert "largest violation 5.000e-02 (constraint_tol 1e-08), 4 multiplier updates" \
+        in _table_text(res)
+
+
+def test_progress_lines_show_the_violation(capsys):
+    from scipy.optimize import OptimizeResult
+
+    from mpdopt_cli.console import Progress
+    progress = Progress(enabled=True)
+    progress(OptimizeResult(nit=1, fun=2.5, gradient_norm=1e-3, step=1.0,
+                            violation=3.25e-4, stage="AL 2"))
+    progress(OptimizeResult(nit=1, fun=2.5, gradient_norm=1e-3, step=1.0))
+    first, second = capsys.readouterr().err.splitlines()
+    assert "violation = 3.25e-04  (stage AL 2)" in first
+    assert "violation" not in second
