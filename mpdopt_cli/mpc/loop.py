@@ -205,7 +205,6 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
             iters.append(int(res.nit))
             conv.append(bool(res.success))
             failed.append(res.status == 2 or not np.isfinite(res.cost))
-            applied = []
             for i in range(n_s):
                 u = plan.U[i]
                 if controller.feedback and plan.gains is not None:
@@ -213,10 +212,10 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
                     u = u + plan.gains[i] @ (yi - plan.X[i])
                     if bounded:
                         u = np.clip(u, lower, upper)
-                applied.append(u)
+                if i == 0:  # recorded before the plant moves (which may blow up)
+                    rows_u.append(u_state if sym.smoothing else u)
+                    rows_v.append(u)
                 sim.step(u, t_s + i * h, h, pj)
-            rows_u.append(u_state if sym.smoothing else applied[0])
-            rows_v.append(applied[0])
             g += n_s
             sim.disturb(process[s])
             if ends_phase(s, pj):

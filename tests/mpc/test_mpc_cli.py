@@ -82,3 +82,16 @@ def test_runs_on_a_dask_cluster(tmp_path):
     assert code == 0
     header, rows = read_csv(tmp_path / "r" / "runs.csv")
     assert [int(r[header.index("seed")]) for r in rows] == [0, 1]
+
+
+def test_a_plant_that_blows_up_exits_1_with_the_partial_loop(tmp_path):
+    from mpdopt_cli.commands.mpc import run_mpc_command
+    blowup = ('[mpc]\nsample_time = 0.4\nmax_iter = 2\n[mpc.plant]\n'
+              'disturbance = { v = "log(0.9 - t)" }\n')
+    path = write(tmp_path, lq_text(blowup))
+    code = run_mpc_command(path, out=tmp_path / "r", quiet=True)
+    assert code == 1
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["status"] == 1 and "not finite" in summary["message"]
+    _, rows = read_csv(tmp_path / "r" / "closed_loop.csv")
+    assert len(rows) == summary["samples"] + 1 < 6
