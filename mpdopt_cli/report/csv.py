@@ -303,7 +303,19 @@ def read_constraints(path: Path, entries: list[dict]) -> list[dict]:
     head = rows[0]
     if head[:2] != ["t", "phase"]:
         raise ValueError("must start with the columns t,phase")
-    where = {name: j for j, name in enumerate(head)}
+    # Columns are read by position, in groups of g and its three suffixed
+    # columns: a constraint whose own name ends in ".lower" cannot be taken
+    # for another one's bound.
+    width = 1 + len(CONSTRAINT_SUFFIXES)
+    if (len(head) - 2) % width:
+        raise ValueError(f"has {len(head)} columns; expected t, phase and groups of {width}")
+    where: dict[str, int] = {}
+    for j in range(2, len(head), width):
+        expected = [head[j] + s for s in CONSTRAINT_SUFFIXES]
+        if head[j + 1:j + width] != expected:
+            raise ValueError(f"column {j + 2} is {head[j + 1]!r}; expected {expected[0]!r} "
+                             f"after {head[j]!r}")
+        where[head[j]] = j
     body = rows[1:]
     for line, row in enumerate(body, start=2):
         if len(row) != len(head):
@@ -317,10 +329,8 @@ def read_constraints(path: Path, entries: list[dict]) -> list[dict]:
             cols = []
             while f"{name}[{len(cols) + 1}]" in where:
                 cols.append(f"{name}[{len(cols) + 1}]")
-        missing = [c + s for c in cols or [name] for s in ("",) + CONSTRAINT_SUFFIXES
-                   if c + s not in where]
-        if missing:
-            raise ValueError(f"has no column {missing[0]!r} for constraint {name!r}")
+        if not cols:
+            raise ValueError(f"has no column {name!r} for constraint {name!r}")
         lines = [k for k, row in enumerate(body)
                  if row[1] == entry["phase"] and row[where[cols[0]]] != ""]
         if not lines:
@@ -328,8 +338,9 @@ def read_constraints(path: Path, entries: list[dict]) -> list[dict]:
                              f"{entry['phase']!r}")
         try:
             t = np.array([float(body[k][0]) for k in lines])
-            values = {s: np.array([[float(body[k][where[c + s]]) for c in cols]
-                                   for k in lines]) for s in ("",) + CONSTRAINT_SUFFIXES}
+            values = {s: np.array([[float(body[k][where[c] + offset]) for c in cols]
+                                   for k in lines])
+                      for offset, s in enumerate(("",) + CONSTRAINT_SUFFIXES)}
         except ValueError as err:
             raise ValueError(f"constraint {name!r}: {err}") from err
         shape = (len(lines),) if len(cols) == 1 and name in where else (len(lines), len(cols))

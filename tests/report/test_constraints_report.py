@@ -264,3 +264,27 @@ def test_progress_lines_show_the_violation(capsys):
     first, second = capsys.readouterr().err.splitlines()
     assert "violation = 3.25e-04  (stage AL 2)" in first
     assert "violation" not in second
+
+
+def test_a_name_that_ends_like_a_bound_column_reads_back(tmp_path):
+    res = constrained_result()
+    res.constraints[2]["name"] = "state_bounds.x1.upper"  # the first group's bound column
+    back = read_results(write_results(res, tmp_path / "out", figures=False))
+    got = back.constraints[2]
+    assert got["name"] == "state_bounds.x1.upper" and np.array_equal(got["g"],
+                                                                       res.constraints[2]["g"])
+    assert back.constraints[1]["upper"] == BOUND
+
+
+@pytest.mark.parametrize("spoil, match", [
+    (lambda text: text.replace("state_bounds.x1.lower", "other", 1), "column 4 is 'other'"),
+    (lambda text: text.replace("\n", ",extra\n", 1), "groups of 4"),
+    (lambda text: text.replace("\n1.0,lift,", "\n1.0,lift,oops", 1), "state_bounds.x1"),
+])
+def test_a_damaged_constraints_csv_is_named(tmp_path, spoil, match):
+    folder = write_results(constrained_result(), tmp_path / "out", figures=False)
+    path = folder / CONSTRAINTS_NAME
+    path.write_text(spoil(path.read_text()))
+    with pytest.raises(ProblemError, match=match) as info:
+        read_results(folder)
+    assert CONSTRAINTS_NAME in str(info.value)
