@@ -167,7 +167,8 @@ class Controller:
         init = None
         if warm is not None:
             init = layout.join(_split(warm.U, steps), np.asarray(durations, float))
-        result = api.solve(prep, method=self.method, init=init,
+        # the file's method as `mpdopt solve` runs it ("auto" with its second path)
+        result = api.solve(prep, init=init,
                            max_iter=self.max_iter if max_iter is None else max_iter)
         if result.status == 3 and "interrupt" in result.message:
             raise KeyboardInterrupt
