@@ -450,14 +450,17 @@ def _panel_title(entries: list[dict]) -> str:
 
 
 def _draw_constraint(ax: Axes, entries: list[dict], j: int, runs: Sequence[Run],
-                     label: str | None) -> None:
-    """One run's pieces of one constraint: g(t), its bounds, its active nodes.
+                     label: str | None, mark_worst: bool = False) -> None:
+    """One run's pieces of one constraint: g(t), its bounds, its active nodes
+    and, with ``mark_worst`` (a solve that did not converge), the node of its
+    largest violation.
 
     ``label`` None draws without legend entries (they are made once, on the
     first panel)."""
     color = _color(j)
     legend = label is not None
     ring_label = "active node" if legend and j == 0 else None
+    worst_label = "largest violation" if legend and j == 0 else None
     for n, entry in enumerate(entries):
         t = np.asarray(entry["t"], dtype=float).reshape(-1)
         g = np.asarray(entry["g"], dtype=float).reshape(t.size, -1)
@@ -475,6 +478,13 @@ def _draw_constraint(ax: Axes, entries: list[dict], j: int, runs: Sequence[Run],
                         markerfacecolor="none", markeredgecolor="k", markeredgewidth=0.9,
                         clip_on=False, label=ring_label)
                 ring_label = None
+        if mark_worst and float(entry.get("max_violation") or 0.0) > 0.0:
+            # A solve that did not converge: show where it fails worst.
+            at = int(np.argmin(np.abs(t - float(entry.get("t_max_violation", np.nan)))))
+            ax.plot(t[[at]] * np.ones(g.shape[1]), g[at], linestyle="none", marker="X",
+                    markersize=9, color="C3", clip_on=False, zorder=5,
+                    label=worst_label)
+            worst_label = None
         values = _finite_values(g)
         bound_label = "bound" if legend and j == 0 and n == 0 else None
         for side in ("lower", "upper"):
@@ -498,7 +508,8 @@ def draw_constraints(runs: Sequence[Run], path: Path) -> Path:
     the figure says how many more there are, all of them are in
     ``constraints.csv``), over a shared time axis with the switch times
     marked: g at the nodes, its finite bounds as red dashed lines (for an
-    equality, the target 0), the active nodes ringed.
+    equality, the target 0), the active nodes ringed and, for a solve that
+    did not converge, each constraint's worst node crossed.
 
     Parameters
     ----------
@@ -519,7 +530,8 @@ def draw_constraints(runs: Sequence[Run], path: Path) -> Path:
                 own = [e for e in entries if str(e["name"]) == name and "g" in e]
                 if own:
                     text = "g" if len(runs) == 1 else (label or f"run {j + 1}")
-                    _draw_constraint(ax, own, j, runs, text if p == 0 else None)
+                    _draw_constraint(ax, own, j, runs, text if p == 0 else None,
+                                     mark_worst=not res.success)
         for ax, name in zip(axes, shown):
             own = [e for _, r in runs[:1] for e in getattr(r, "constraints", None) or []
                    if str(e["name"]) == name]

@@ -288,3 +288,17 @@ def test_a_damaged_constraints_csv_is_named(tmp_path, spoil, match):
     with pytest.raises(ProblemError, match=match) as info:
         read_results(folder)
     assert CONSTRAINTS_NAME in str(info.value)
+
+
+def _red_pixels(path):
+    with Image.open(path) as img:
+        a = np.asarray(img.convert("RGB"), dtype=int)
+    return int(np.sum((a[..., 0] > 180) & (a[..., 1] < 90) & (a[..., 2] < 90)))
+
+
+def test_a_failed_solve_crosses_each_constraints_worst_node(tmp_path):
+    good = draw_constraints([(None, constrained_result())], tmp_path / "good.png")
+    failed = constrained_result(success=False, status=1, message="not converged")
+    bad = draw_constraints([(None, failed)], tmp_path / "bad.png")
+    # Red crosses (C3) at lift.path1's t = 1 and swing.point's t = 3 and in the legend.
+    assert _red_pixels(bad) > _red_pixels(good) + 150
