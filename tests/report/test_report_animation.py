@@ -33,9 +33,11 @@ def _frames(path):
 @pytest.mark.parametrize("fps, frames", [(20, 60), (5, 15)])
 def test_gif_has_fps_frames_per_simulated_second(tmp_path, parser, fps, frames):
     table = dict(ANIMATION, fps=fps)
-    start = time.perf_counter()
+    # The drawing's own CPU time, not the wall clock: on a loaded machine the
+    # wall clock counts other processes' work (60 frames take ~2 s of CPU).
+    start = time.process_time()
     count = render_animation(make_result(), table, tmp_path / "a.gif")
-    elapsed = time.perf_counter() - start
+    elapsed = time.process_time() - start
     assert count == frames  # horizon 3 s
     n, duration, size = _frames(tmp_path / "a.gif")
     assert n == frames and duration == pytest.approx(1000 / fps, abs=10)
