@@ -6,3 +6,29 @@ sys.path.insert(0, str(Path(__file__).parent))
 # Keep generated code of the test runs out of the user's cache folder.
 os.environ.setdefault("MPDOPT_CACHE_DIR", str(Path(__file__).resolve().parent.parent
                                               / ".venv" / "mpdopt-cache"))
+
+
+def pytest_collection_finish(session):
+    """Start the example solves of tests/e2e/test_examples.py beside the session.
+
+    The session runs its tests on one core; the end-to-end solves of the
+    examples (subprocesses, each compiling its own kernels) run on the other
+    meanwhile, one at a time, and each example's test checks the run it made.
+    """
+    if session.config.option.collectonly or not session.items:
+        return
+    for module in {item.module for item in session.items if hasattr(item, "module")}:
+        start = getattr(module, "start_in_background", None)
+        if start is not None:
+            start(session.items, session.config._tmp_path_factory.getbasetemp())
+            _STARTED.append(module)
+
+
+def pytest_sessionfinish(session):
+    """No solve outlives the session (an interrupted or ``-x`` run)."""
+    for module in _STARTED:
+        module.stop_background()
+
+
+#: Test modules whose background work was started (see pytest_collection_finish).
+_STARTED: list = []

@@ -8,13 +8,22 @@ solved it: the states must match the CSV and the cost summary.json's J, to
 The results folders are kept under the session's base temporary folder,
 ``examples/<stem>``, where tests/problems/test_problems_table.py reads the
 same summary.json instead of solving every example a second time.
+
+The solves are the slow part (each example compiles its own kernels), and
+the test process itself uses one core: tests/conftest.py starts the solves
+of the examples selected in the session as soon as collection ends, one at
+a time and at a lower priority, in a thread beside the session; each test
+here then checks its example's run.  A test that comes before the thread
+reached its example runs the solve itself.
 """
 
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +47,113 @@ def run_mpdopt(*args, cwd, check=True, env=None):
     return proc
 
 
+class BackgroundSolves:
+    """The examples' ``mpdopt solve`` runs, one at a time in a thread.
+
+    Each example is solved once, by whichever comes first: the thread, or
+    the example's test (:meth:`result`), which then runs it in the
+    foreground; a test whose example the thread is solving waits for it.
+    """
+
+    def __init__(self, paths, base: Path) -> None:
+        self._lock = threading.Lock()
+        self._base = base
+        self._state: dict[str, str] = {p.stem: "pending" for p in paths}
+        self._done: dict[str, subprocess.CompletedProcess | BaseException] = {}
+        self._finished = {p.stem: threading.Event() for p in paths}
+        self._paths = list(paths)
+        self._stop = False
+        self._proc: subprocess.Popen | None = None
+        self._thread = threading.Thread(target=self._work, name="example-solves",
+                                        daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def covers(self, path: Path) -> bool:
+        return path.stem in self._state
+
+    def stop(self) -> None:
+        """No further solves; the one under way is ended (the session is over)."""
+        with self._lock:
+            self._stop = True
+            proc = self._proc
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+
+    def _claim(self, stem: str) -> bool:
+        with self._lock:
+            if self._stop or self._state.get(stem) != "pending":
+                return False
+            self._state[stem] = "running"
+            return True
+
+    def _solve(self, path: Path, background: bool) -> None:
+        out = self._base / path.stem
+        try:
+            args = [str(MPDOPT), "solve", str(path), "--out", str(out), "--quiet"]
+            env = {**os.environ, "COLUMNS": "100"}
+            cwd = self._base.parent / "example-runs" / path.stem
+            cwd.mkdir(parents=True, exist_ok=True)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            nice = shutil.which("nice")
+            if background and nice:  # below the session: tests that time a command keep a core
+                args = [nice, "-n", "5", *args]
+            proc = subprocess.Popen(args, cwd=cwd, env=env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+            with self._lock:
+                self._proc = proc if background else self._proc
+            try:
+                stdout, stderr = proc.communicate(timeout=600)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                stdout, stderr = proc.communicate()
+            result: subprocess.CompletedProcess | BaseException = subprocess.CompletedProcess(
+                args, proc.returncode, stdout, stderr)
+        except BaseException as exc:  # noqa: BLE001 - reported by the example's test
+            result = exc
+        with self._lock:
+            if background:
+                self._proc = None
+            self._done[path.stem] = result
+            self._state[path.stem] = "done"
+        self._finished[path.stem].set()
+
+    def _work(self) -> None:
+        for path in self._paths:
+            if self._claim(path.stem):
+                self._solve(path, background=True)
+
+    def result(self, path: Path) -> subprocess.CompletedProcess:
+        """The example's run, solved here if the thread has not begun it."""
+        if self._claim(path.stem):
+            self._solve(path, background=False)
+        self._finished[path.stem].wait()
+        result = self._done[path.stem]
+        if isinstance(result, BaseException):
+            raise result
+        return result
+
+
+#: Set by tests/conftest.py when collection ends (None: each test solves its own).
+BACKGROUND: BackgroundSolves | None = None
+
+
+def start_in_background(items, base: Path) -> None:
+    """Start the solves of the examples whose tests are among ``items``."""
+    global BACKGROUND
+    wanted = {item.callspec.params["path"] for item in items
+              if getattr(item, "originalname", None) == "test_example_solves_and_reintegrates"}
+    if wanted:
+        BACKGROUND = BackgroundSolves([p for p in PROBLEMS if p in wanted], base / "examples")
+        BACKGROUND.start()
+
+
+def stop_background() -> None:
+    if BACKGROUND is not None:
+        BACKGROUND.stop()
+
+
 def read_csv(path):
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
@@ -49,7 +165,13 @@ def read_csv(path):
 def test_example_solves_and_reintegrates(path, tmp_path, tmp_path_factory):
     res = tmp_path_factory.getbasetemp() / "examples" / path.stem
     res.parent.mkdir(exist_ok=True)
-    run_mpdopt("solve", path, "--out", res, "--quiet", cwd=tmp_path)
+    background = BACKGROUND
+    if background is None or not background.covers(path):
+        run_mpdopt("solve", path, "--out", res, "--quiet", cwd=tmp_path)
+    else:
+        proc = background.result(path)
+        assert proc.returncode == 0, (f"mpdopt solve {path.name} exited {proc.returncode}\n"
+                                      f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     summary = json.loads((res / "summary.json").read_text())
     assert summary["converged"] is True
     for name in ("cost.png", "states.png", "controls.png"):
