@@ -145,8 +145,18 @@ def start_in_background(items, base: Path) -> None:
     wanted = {item.callspec.params["path"] for item in items
               if getattr(item, "originalname", None) == "test_example_solves_and_reintegrates"}
     if wanted:
-        BACKGROUND = BackgroundSolves([p for p in PROBLEMS if p in wanted], base / "examples")
+        # first the examples whose compiled kernels tests earlier in the
+        # session also use (test_cli.py's, then test_first_call.py's)
+        order = sorted((p for p in PROBLEMS if p in wanted),
+                       key=lambda p: (p.stem not in SHARED, SHARED.index(p.stem)
+                                      if p.stem in SHARED else 0, p.stem))
+        BACKGROUND = BackgroundSolves(order, base / "examples")
         BACKGROUND.start()
+
+
+#: Examples other tests solve with the same model, in the order they come.
+SHARED = ["lq-double-integrator", "pendulum-swingup", "min-time-double-integrator",
+          "lotka-volterra-fishing"]
 
 
 def stop_background() -> None:
