@@ -15,7 +15,10 @@ packs U and the optimised durations into one decision vector.
 
 from __future__ import annotations
 
+import copy
+import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +64,82 @@ class Evaluation:
     extra: dict = field(default_factory=dict)
 
 
+@dataclass
+class NodeTerms:
+    """Extra terms of J that depend on the node states, evaluated by a hook between the forward and adjoint sweeps.
+
+    Attributes
+    ----------
+    cost : float or complex
+        Added to J (:attr:`Evaluation.cost`); also stored as
+        ``Evaluation.extra["node_cost"]``.
+    dx : list of ndarray, each (N_i + 1, n)
+        ∂cost/∂x_{i,k} at every node k = 0..N_i of phase i.
+    du : list of ndarray, each (N_i, m)
+        Explicit ∂cost/∂U_{i,k} (the hook folds the last node's use of
+        U_{i,N_i-1} into row N_i - 1 itself).
+    dt : list of ndarray, each (N_i + 1,), or None
+        Explicit ∂cost/∂t at the node times, or None.
+    """
+
+    cost: float | complex
+    dx: list[np.ndarray]
+    du: list[np.ndarray]
+    dt: list[np.ndarray] | None = None
+
+
+#: ``hook(states, controls, times, p) -> NodeTerms``: states[i] (N_i + 1, n) the
+#: model's node states, controls[i] (N_i, m) the model's inputs, times[i]
+#: (N_i + 1,) absolute node times, p the parameter vector in use.  Arrays may
+#: be complex (complex step): a hook must be complex-safe.
+NodeHook = Callable[[list[np.ndarray], list[np.ndarray], list[np.ndarray], np.ndarray], NodeTerms]
+
+
+def node_time_grid(t_start, T, N: int):
+    """Node times of one phase, t_start + k T/N, k = 0..N, the last exactly t_start + T.
+
+    ``t_start`` and ``T`` may be complex (the complex step through the node
+    times) or carry a leading batch axis (shape (B,): the result is (N + 1, B)).
+    """
+    k = np.arange(N + 1).reshape((N + 1,) + (1,) * np.ndim(T))
+    t = t_start + k * (T / N)
+    t[-1] = t_start + T
+    return t
+
+
+def node_seeds(terms: NodeTerms, steps: list[int], n: int, m: int):
+    """Check a hook's answer against the sizes of the sweep; the arrays as given.
+
+    Returns
+    -------
+    dx, du, dt : lists of ndarray
+        dt filled with zeros where the hook gave None.
+    """
+    P = len(steps)
+    dx, du = list(terms.dx), list(terms.du)
+    dt = [np.zeros(N + 1) for N in steps] if terms.dt is None else list(terms.dt)
+    if not (len(dx) == len(du) == len(dt) == P):
+        raise ValueError(f"node terms: expected {P} phases of dx, du and dt")
+    for i, N in enumerate(steps):
+        dx[i], du[i], dt[i] = np.asarray(dx[i]), np.asarray(du[i]), np.asarray(dt[i])
+        if dx[i].shape != (N + 1, n) or du[i].shape != (N, m) or dt[i].shape != (N + 1,):
+            raise ValueError(
+                f"node terms of phase {i}: dx {dx[i].shape}, du {du[i].shape}, dt {dt[i].shape}; "
+                f"expected {(N + 1, n)}, {(N, m)}, {(N + 1,)}")
+    return dx, du, dt
+
+
+def node_time_adjoints(dt: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The node-time seeds as adjoints of each phase's step h_i and start time.
+
+    t_{i,k} = t_start,i + k h_i: Σ_k k ∂c/∂t_{i,k} on h_i, Σ_k ∂c/∂t_{i,k}
+    on t_start,i (what :func:`duration_gradient` takes as ``hbar``, ``sbar``).
+    """
+    hb = np.array([np.arange(len(d)) @ d for d in dt])
+    sb = np.array([d.sum() for d in dt])
+    return hb, sb
+
+
 class Backend(ABC):
     """Forward and adjoint sweeps of one compiled model.
 
@@ -74,10 +153,59 @@ class Backend(ABC):
 
     def __init__(self, model: CompiledModel) -> None:
         self.model = model
+        #: Start state of the sweeps (the model's state, smoothed controls included).
+        self.x0 = np.array(model.x0, float)
+        #: Absolute time of the horizon's start, seconds (every ``t`` is t0 + time since it).
+        self.t0 = 0.0
+        #: Steps N_i of every phase.
+        self.steps = [int(ph.steps) for ph in model.phases]
+        #: Compiled companions of this backend (e.g. the ddp method's kernels),
+        #: shared with every :meth:`restarted` copy, which reuses them.
+        self.shared: dict = {}
+
+    def restarted(self, x0=None, t0: float = 0.0, steps=None) -> "Backend":
+        """A backend over the same compiled model and code that starts elsewhere.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,), optional
+            Start state (the model's state); default the model's.
+        t0 : float
+            Absolute start time, seconds.
+        steps : list of int, optional
+            Steps of every phase (>= 1); default the model's.
+
+        Returns
+        -------
+        Backend
+            A shallow copy sharing the model and every compiled kernel, with
+            its own sizes and buffers (:meth:`_resized`).
+        """
+        model = self.model
+        x = np.array(model.x0 if x0 is None else x0, float)
+        if x.shape != (model.n,) or not np.isfinite(x).all():
+            raise ValueError(f"x0 must be {model.n} finite numbers (the model's state), "
+                             f"got shape {x.shape}")
+        t0 = float(t0)
+        if not math.isfinite(t0):
+            raise ValueError(f"t0 must be finite, got {t0}")
+        if steps is None:
+            steps = [int(ph.steps) for ph in model.phases]
+        steps = [int(N) for N in steps]
+        if len(steps) != len(model.phases) or min(steps) < 1:
+            raise ValueError(f"steps must be {len(model.phases)} integers >= 1, got {steps}")
+        new = copy.copy(self)
+        new.x0, new.t0, new.steps = x, t0, steps
+        new._resized()
+        return new
+
+    def _resized(self) -> None:
+        """Rebuild what depends on x0, t0 or the step counts (after :meth:`restarted`)."""
 
     @abstractmethod
     def evaluate(self, controls: list[np.ndarray], durations: np.ndarray,
-                 p: np.ndarray | None = None, *, gradient: bool = True) -> Evaluation:
+                 p: np.ndarray | None = None, *, gradient: bool = True,
+                 node_terms: NodeHook | None = None) -> Evaluation:
         """Run the sweep(s).
 
         Parameters
@@ -91,21 +219,24 @@ class Backend(ABC):
             Parameter values; default the model's.
         gradient : bool
             Also run the adjoint sweep.
+        node_terms : NodeHook, optional
+            Extra terms of J at the nodes (:class:`NodeTerms`), evaluated
+            between the sweeps: J includes their cost and the gradient their
+            derivatives (the dx seeds enter the adjoint at every node).
         """
 
     def cost(self, controls: list[np.ndarray], durations: np.ndarray,
-             p: np.ndarray | None = None) -> float:
+             p: np.ndarray | None = None, node_terms: NodeHook | None = None) -> float:
         """J alone (inf when the trajectory is not finite); backends may do it faster."""
-        cost = self.evaluate(controls, durations, p, gradient=False).cost
+        cost = self.evaluate(controls, durations, p, gradient=False, node_terms=node_terms).cost
         return float(cost) if np.isfinite(cost) else np.inf
 
     def node_times(self, durations: np.ndarray) -> list[np.ndarray]:
-        """Node times of every phase, t_{i-1} + k h_i, k = 0..N_i (seconds)."""
-        out, t0 = [], 0.0
-        for ph, T in zip(self.model.phases, durations):
-            out.append(t0 + np.arange(ph.steps + 1) * (T / ph.steps))
-            out[-1][-1] = t0 + T
-            t0 += T
+        """Node times of every phase, t0 + t_{i-1} + k h_i, k = 0..N_i (seconds, absolute)."""
+        out, t0 = [], self.t0
+        for N, T in zip(self.steps, durations):
+            out.append(node_time_grid(t0, T, N))
+            t0 = t0 + T
         return out
 
 

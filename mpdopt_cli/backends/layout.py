@@ -114,28 +114,45 @@ class Layout:
         stage too.
     """
 
-    def __init__(self, backend: Backend, *, node_controls: bool = False) -> None:
+    def __init__(self, backend: Backend, *, node_controls: bool = False,
+                 durations=None, horizon: float | None = None, duration_bounds=None) -> None:
         self.backend = backend
         self.node_controls = node_controls
         model = backend.model
         self.model = model
         self.m = model.m
-        self.steps = [ph.steps for ph in model.phases]
+        P = len(model.phases)
+        self.steps = list(getattr(backend, "steps", [ph.steps for ph in model.phases]))
         self.offsets = np.concatenate([[0], np.cumsum([N * self.m for N in self.steps])])
         self.n_controls = int(self.offsets[-1])
         self.free = [i for i, ph in enumerate(model.phases) if ph.optimize_duration]
         self.size = self.n_controls + len(self.free)
-        self.durations0 = np.array([ph.duration for ph in model.phases], float)
+        self.durations0 = (np.array([ph.duration for ph in model.phases], float)
+                           if durations is None else np.array(durations, float).reshape(-1))
+        if self.durations0.shape != (P,) or not (np.isfinite(self.durations0).all()
+                                                 and (self.durations0 > 0).all()):
+            raise ValueError(f"durations must be {P} finite numbers > 0, got {durations}")
+        #: (lower, upper) of every phase's duration (those of optimised phases are used).
+        self.duration_bounds = ([ph.duration_bounds for ph in model.phases]
+                                if duration_bounds is None else list(duration_bounds))
         self.nfev = 0
+        #: Extra terms of J at the nodes (a :data:`~mpdopt_cli.backends.base.NodeHook`),
+        #: included by :meth:`fun`, :meth:`cost`, :meth:`evaluate` and :meth:`hessp`.
+        self.node_terms = None
         #: Parameter vector passed to every sweep (its last entry scales the
         #: point-constraint penalties: see :meth:`set_penalty_scale`).
         self.p = model.p.copy()
         # With a fixed horizon the optimised durations are the exact projection
         # of their decision variables onto {Σ T = horizon, bounds}.
-        self.horizon = model.symbolic.horizon if self.free else None
+        if not self.free:
+            self.horizon = None
+        elif horizon is not None:
+            self.horizon = float(horizon)
+        else:
+            self.horizon = model.symbolic.horizon
         if self.horizon is not None:
-            lo = np.array([model.phases[i].duration_bounds[0] for i in self.free])
-            hi = np.array([model.phases[i].duration_bounds[1] for i in self.free])
+            lo = np.array([self.duration_bounds[i][0] for i in self.free], float)
+            hi = np.array([self.duration_bounds[i][1] for i in self.free], float)
             fixed = sum(self.durations0[i] for i in range(len(self.steps)) if i not in self.free)
             self._share = (self.horizon - fixed, lo, hi)
             if not lo.sum() <= self.horizon - fixed <= hi.sum():
@@ -143,6 +160,49 @@ class Layout:
                     f"the optimised durations cannot sum to the horizon {self.horizon:g}: "
                     f"their bounds allow {lo.sum():g} to {hi.sum():g} s beside "
                     f"{fixed:g} s of fixed phases", path="horizon")
+
+    def restart(self, x0=None, t0: float = 0.0, steps=None, durations=None, *,
+                horizon: float | None = None, duration_bounds=None) -> "Layout":
+        """This problem started elsewhere: a new Layout over the same compiled code.
+
+        No code is generated and nothing is compiled: the backend (and the
+        ddp method's stagewise kernels, when built) take the start state,
+        the start time and the step counts at run time.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,), optional
+            Start state of the sweeps (the model's state: with smoothing the
+            control states are part of it); default the model's x0.
+        t0 : float
+            Absolute start time, seconds: every ``t`` in every expression is
+            t0 + the time since the start of this horizon.
+        steps : list of int, optional
+            Steps of every phase (>= 1); default the model's.
+        durations : array_like, shape (P,), optional
+            Nominal durations (the fixed ones, and the initial guess of the
+            optimised ones); default the model's.
+        horizon : float, optional
+            With optimised durations under a fixed horizon, the horizon of
+            the restarted problem; default Σ ``durations`` when they are
+            given (the durations are a point of it), else the model's.
+        duration_bounds : list of (float, float), optional
+            Bounds of every phase's duration; default the model's.
+
+        Returns
+        -------
+        Layout
+            With the new decision-vector size; the same node-control choice
+            and parameter vector ``p`` as this one, and no node terms
+            (a hook is sized to a grid: set one for the new grid).
+        """
+        backend = self.backend.restarted(x0=x0, t0=t0, steps=steps)
+        if horizon is None and durations is not None and self.horizon is not None:
+            horizon = float(np.sum(durations))
+        new = Layout(backend, node_controls=self.node_controls, durations=durations,
+                     horizon=horizon, duration_bounds=duration_bounds)
+        new.p = self.p.copy()  # (ddp's kernels follow through ``backend.shared``)
+        return new
 
     def project(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`project_durations` onto this layout's horizon (read-only arrays).
@@ -178,7 +238,7 @@ class Layout:
         return np.concatenate([np.full(N, T[i] / N) for i, N in enumerate(self.steps)])[:, None]
 
     def _u0(self) -> np.ndarray:
-        return self.model.x0[self.model.n - self.m:]
+        return self.backend.x0[self.model.n - self.m:]
 
     def set_penalty_scale(self, scale: float) -> None:
         """Scale every point-constraint penalty ½fᵀQf by ``scale`` (1: as written)."""
@@ -230,7 +290,7 @@ class Layout:
             lb[:self.n_controls] = np.tile(lower, sum(self.steps))
             ub[:self.n_controls] = np.tile(upper, sum(self.steps))
         for k, i in enumerate(self.free):
-            lo, hi = self.model.phases[i].duration_bounds
+            lo, hi = self.duration_bounds[i]
             lb[self.n_controls + k], ub[self.n_controls + k] = lo, hi
         if np.isinf(lb).all() and np.isinf(ub).all():
             return None
@@ -239,7 +299,9 @@ class Layout:
     def evaluate(self, w: np.ndarray, *, gradient: bool = True) -> Evaluation:
         self.nfev += 1
         U, T = self.split(w)
-        return self.backend.evaluate(U, T, self.p, gradient=gradient)
+        if self.node_terms is None:  # (backends that predate node terms keep working)
+            return self.backend.evaluate(U, T, self.p, gradient=gradient)
+        return self.backend.evaluate(U, T, self.p, gradient=gradient, node_terms=self.node_terms)
 
     def gradient_vector(self, ev: Evaluation, w: np.ndarray) -> np.ndarray:
         """∇J with respect to w, from the backend's dJ/dU and dJ/dT."""
@@ -329,7 +391,7 @@ class Layout:
     def fun(self, w: np.ndarray) -> tuple[float, np.ndarray]:
         """(J, ∇J) at w: what the optimisers call."""
         lean = getattr(self.backend, "cost_and_gradient", None)
-        if lean is not None and np.isrealobj(w):
+        if lean is not None and np.isrealobj(w) and self.node_terms is None:
             # J and its gradient only: no states, residuals or per-phase copies
             self.nfev += 1
             U, T = self._flat(w)
@@ -390,7 +452,7 @@ class Layout:
         scale = float(np.max(np.abs(p))) or 1.0
         wc = w + 1j * (eps / scale) * p
         U, T = self.split(wc)
-        ev = self.reference.evaluate(U, T, self.p, gradient=True)
+        ev = self.reference.evaluate(U, T, self.p, gradient=True, node_terms=self.node_terms)
         Hp = np.imag(self.gradient_vector(ev, wc)) * (scale / eps)
         if self.horizon is not None:  # the consistency term's (Gauss-Newton) Hessian
             _, free = self.project(self._z(w))
@@ -403,17 +465,21 @@ class Layout:
         """A backend that runs in complex arithmetic: this one, or the numpy reference."""
         if getattr(self, "_reference", None) is None:
             from .numpy_backend import NumpyBackend
-            self._reference = (self.backend if getattr(self.backend, "complex_ok", False)
-                               or isinstance(self.backend, NumpyBackend)
-                               else NumpyBackend(self.model))
+            b = self.backend
+            self._reference = (b if getattr(b, "complex_ok", False) or isinstance(b, NumpyBackend)
+                               else NumpyBackend(self.model).restarted(b.x0, b.t0, b.steps))
         return self._reference
 
     def cost(self, w: np.ndarray) -> float:
         """J at w, forward sweep only (what :meth:`fun` returns, without ∇J)."""
         self.nfev += 1
-        flat = getattr(self.backend, "cost_and_gradient", None) is not None
-        U, T = self._flat(w) if flat else self.split(w)
-        J = self.backend.cost(U, T, self.p)
+        if self.node_terms is not None:
+            U, T = self.split(w)
+            J = self.backend.cost(U, T, self.p, node_terms=self.node_terms)
+        else:
+            flat = getattr(self.backend, "cost_and_gradient", None) is not None
+            U, T = self._flat(w) if flat else self.split(w)
+            J = self.backend.cost(U, T, self.p)
         if not np.isfinite(J):
             return np.inf
         return J if self.horizon is None else J + self._consistency(w)[0]

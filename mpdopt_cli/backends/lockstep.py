@@ -40,6 +40,8 @@ class _Request:
     p: np.ndarray
     x0: np.ndarray
     gradient: bool
+    t0: float = 0.0
+    node_terms: object = None
 
 
 @dataclass
@@ -127,14 +129,29 @@ class Group:
         self._cond.notify_all()
 
     def _evaluate(self, requests: list[_Request]) -> list[Evaluation]:
+        # Restarted members may have other step counts: one batch per shape.
+        shapes: dict[tuple, list[int]] = {}
+        for j, r in enumerate(requests):
+            shapes.setdefault(tuple(np.shape(c) for c in r.controls), []).append(j)
+        outs: list = [None] * len(requests)
+        for rows in shapes.values():
+            part = [requests[j] for j in rows]
+            for j, ev in zip(rows, self._evaluate_same(part)):
+                outs[j] = ev
+        return outs
+
+    def _evaluate_same(self, requests: list[_Request]) -> list[Evaluation]:
         P = len(requests[0].controls)
         controls = [np.stack([r.controls[i] for r in requests]) for i in range(P)]
         T = np.stack([r.durations for r in requests])
+        hooks = [r.node_terms for r in requests]
         ev = self.backend.evaluate_batch(
             controls, T, np.stack([r.p for r in requests]),
             x0=np.stack([r.x0 for r in requests]),
-            gradient=any(r.gradient for r in requests))
-        return [row(ev, b, r.durations, self.backend.model, gradient=r.gradient)
+            t0=np.array([r.t0 for r in requests], float),
+            gradient=any(r.gradient for r in requests),
+            node_terms=hooks if any(h is not None for h in hooks) else None)
+        return [row(ev, b, r.durations, self.backend.model, gradient=r.gradient, t0=r.t0)
                 for b, r in enumerate(requests)]
 
 
@@ -154,14 +171,15 @@ class LockstepBackend(NumpyBackend):
         finally:
             self.group.leave()
 
-    def evaluate(self, controls, durations, p=None, *, gradient=True):
+    def evaluate(self, controls, durations, p=None, *, gradient=True, node_terms=None):
         p = self.model.p if p is None else np.asarray(p)
         durations = np.asarray(durations)
         if (not self.group.is_member() or np.iscomplexobj(durations) or np.iscomplexobj(p)
                 or any(np.iscomplexobj(c) for c in controls)):
-            return super().evaluate(controls, durations, p, gradient=gradient)
+            return super().evaluate(controls, durations, p, gradient=gradient,
+                                    node_terms=node_terms)
         return self.group.submit(_Request([np.asarray(c) for c in controls], durations,
-                                          p, self.model.x0, gradient))
+                                          p, self.x0, gradient, self.t0, node_terms))
 
 
 class Session:

@@ -23,7 +23,8 @@ import numpy as np
 from ..cache import import_source
 from ..symbolic.codegen import source_hash
 from ..symbolic.compile import adjoint_source
-from .base import Backend, Evaluation, failure_point
+from .base import (Backend, Evaluation, failure_point, node_seeds, node_time_adjoints,
+                   node_time_grid)
 
 _KERNELS = '''
 @njit(cache=True, error_model="numpy")
@@ -81,8 +82,28 @@ def backward_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad):
                            np.empty(n, dt))
 
 
+{backward_ws}
+
 @njit(cache=True, error_model="numpy")
-def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new):
+def backward_seed_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, seed):
+    # backward_{i} with node-term seeds: seed (N+1, n), ∂c/∂x_k added to λ_k
+    # as the sweep reaches node k (node N's before step N - 1, node 0's last).
+    n = {n}
+    m = {m}
+    dt = lam.dtype
+    return backward_seedws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad,
+                               np.empty(p.shape[0] + n + 1, dt),
+                               np.empty(m, dt), np.empty((4, n), dt), np.empty(n, dt),
+                               np.empty(n, dt), seed)
+
+
+{backward_seedws}'''
+
+#: The adjoint of one phase's steps (``backward_ws_{i}``); formatted plain and with
+#: node-term seeds (``backward_seedws_{i}``).
+_BACKWARD_WS = '''
+@njit(cache=True, error_model="numpy")
+def {name}_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new{seed_arg}):
     # backward_{i} with its work arrays passed in (callers that run it one
     # step at a time allocate them once).  Each stage's adjoint is one
     # vector-Jacobian product, vjp_{i} of wᵀf + c L with the weights
@@ -98,7 +119,7 @@ def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam
     sbar = 0.0 * lam[0]
     for k in range(N - 1, -1, -1):
         u = U[k]
-        for s in range(4):
+{seed_step}        for s in range(4):
             w = 1.0 if (s == 0 or s == 3) else 2.0
             for j in range(n):
                 kbar[s, j] = w / 6.0 * h * lam[j]
@@ -134,8 +155,20 @@ def backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam
                         hbar += a * K[k, s - 1, j] * Xb[j]
         for j in range(n):
             lam[j] = lam_new[j]
-    return hbar, sbar
+{seed_end}    return hbar, sbar
 '''
+
+
+def backward_source(i: int, n: int, m: int) -> dict:
+    """The two adjoint kernels of body ``i``, as fields of ``_KERNELS``."""
+    plain = _BACKWARD_WS.format(i=i, n=n, m=m, name="backward_ws", seed_arg="", seed_step="",
+                                seed_end="")
+    seeded = _BACKWARD_WS.format(
+        i=i, n=n, m=m, name="backward_seedws", seed_arg=", seed",
+        seed_step="        for j in range(n):\n            lam[j] += seed[k + 1, j]\n",
+        seed_end="    for j in range(n):\n        lam[j] += seed[0, j]\n")
+    return {"backward_ws": plain.strip("\n"), "backward_seedws": seeded.strip("\n")}
+
 
 def rk4_step(i: int, row: str, indent: int, u: str = "u") -> str:
     """Source of one RK4 step of phase i without a tape, X[row] → X[row + 1].
@@ -172,7 +205,8 @@ def _sweep_source(model) -> str:
     costs, then (when asked) the adjoint back through every phase and dJ/dT.
 
     ``grad``: 0 J alone, 1 also dJ/dU (``out``'s dJ/dT part then not
-    meaningful), 2 also dJ/dT.
+    meaningful), 2 also dJ/dT.  ``ts`` is the horizon's absolute start time
+    (a float: one compiled signature for every start).
 
     Phases are unrolled (each has its own functions); step counts are run-time
     inputs (``offs``), so ``--set phases[0].steps=...`` reuses the code.
@@ -180,13 +214,13 @@ def _sweep_source(model) -> str:
     P = len(model.phases)
     r = residual_offsets(model)
     lines = ['@njit(cache=True, error_model="numpy")',
-             "def sweep(x0, U, p, T, offs, tw, grad, X, S, K, Ls, res, gU, out):",
+             "def sweep(x0, U, p, T, ts, offs, tw, grad, X, S, K, Ls, res, gU, out):",
              f"    n = {model.n}", f"    m = {model.m}", "    dt = X.dtype",
              "    zero = 0.0 * T[0]", "    J = tw * zero"]
     for i in range(P):
         prev = "x0" if i == 0 else f"X[offs[{i}] + {i - 1}]"
         lines += [
-            f"    t0_{i} = zero" if i == 0 else f"    t0_{i} = te_{i - 1}",
+            f"    t0_{i} = ts + zero" if i == 0 else f"    t0_{i} = te_{i - 1}",
             f"    a, b = offs[{i}], offs[{i + 1}]",
             f"    h_{i} = T[{i}] / (b - a)",
             "    if grad:",
@@ -231,7 +265,8 @@ from mpdopt_cli.backends._numba_env import njit
 
 
 #: The functions of ``_KERNELS``, one of each per phase body.
-KERNEL_NAMES = ("forward_nt", "forward", "backward", "backward_ws")
+KERNEL_NAMES = ("forward_nt", "forward", "backward", "backward_ws", "backward_seed",
+                "backward_seedws")
 
 
 def phase_bodies(model) -> list[int]:
@@ -261,7 +296,8 @@ def module_source(model) -> str:
         "def ", '@njit(cache=True, error_model="numpy")\ndef ')
     bodies = phase_bodies(model)
     # n and m as literals: loops of known length unroll (2x faster on small n)
-    kernels = "".join(_KERNELS.format(i=j, n=model.n, m=model.m, step=rk4_step(j, "k", 8))
+    kernels = "".join(_KERNELS.format(i=j, n=model.n, m=model.m, step=rk4_step(j, "k", 8),
+                                      **backward_source(j, model.n, model.m))
                       for j in sorted(set(bodies)))
     return (_HEADER + "\n\n" + funcs + "\n" + kernels + "\n" + body_aliases(KERNEL_NAMES, bodies)
             + "\n\n" + _sweep_source(model))
@@ -288,6 +324,11 @@ class NumbaBackend(Backend):
     complex-step Hessian-vector products of :meth:`Layout.hessp`); each
     dtype is compiled on first use.  Tape buffers are allocated once per
     dtype and reused, so an evaluation allocates only its results.
+
+    With node terms (:class:`~mpdopt_cli.backends.base.NodeTerms`) an
+    evaluation runs the per-phase kernels instead (forward with tape, the
+    hook, then ``backward_seed`` with the hook's seeds): the fused sweep has
+    no place to stop between its two halves.
     """
 
     name = "numba"
@@ -298,20 +339,24 @@ class NumbaBackend(Backend):
         start = time.perf_counter()
         self.module, self.cold = load_module(model)
         self._sweep = self.module.sweep
-        steps = [ph.steps for ph in model.phases]
-        self._offs = np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
         self._res = residual_offsets(model)
-        self._buffers: dict[str, tuple] = {}
-        self._x0 = model.x0.astype(float)
         self._p = np.ascontiguousarray(model.p, dtype=float)
         self._time_weight = float(model.symbolic.time_weight)
+        self._resized()
         self._warm()
         self.compile_time = time.perf_counter() - start
+
+    def _resized(self) -> None:
+        # Step counts are run-time inputs of the kernels (offs): only the
+        # buffers depend on them.
+        self._offs = np.concatenate([[0], np.cumsum(self.steps)]).astype(np.int64)
+        self._buffers: dict[str, tuple] = {}
+        self._x0 = np.ascontiguousarray(self.x0, dtype=float)
 
     def _warm(self) -> None:
         """Trigger compilation (or the cache load) of every function now."""
         m = self.model
-        U = [np.zeros((ph.steps, m.m)) for ph in m.phases]
+        U = [np.zeros((N, m.m)) for N in self.steps]
         T = np.array([ph.duration for ph in m.phases])
         with np.errstate(all="ignore"):
             self.evaluate(U, T, gradient=True)
@@ -353,14 +398,16 @@ class NumbaBackend(Backend):
         buffers = self._buffers_for(np.float64)
         # (compiled code sets no floating-point flags numpy would warn about)
         J = self._sweep(self._x0, U, self._p if p is None else np.asarray(p, float), T,
-                        self._offs, self._time_weight, gradient, *buffers)
+                        float(self.t0), self._offs, self._time_weight, gradient, *buffers)
         if not math.isfinite(J):
             return np.inf, buffers
         return float(J), buffers
 
-    def cost(self, controls, durations, p=None) -> float:
+    def cost(self, controls, durations, p=None, node_terms=None) -> float:
         """J alone: one forward sweep without tape, and no result arrays
         (``controls`` as in :meth:`_float_sweep`)."""
+        if node_terms is not None:
+            return super().cost(controls, durations, p, node_terms)
         return self._float_sweep(controls, durations, p, 0)[0]
 
     def cost_and_gradient(self, controls, durations, p=None, *, durations_gradient=True):
@@ -378,30 +425,34 @@ class NumbaBackend(Backend):
             return np.inf, None, None
         return J, gU.copy(), out[2 * len(self.model.phases):].copy()
 
-    def evaluate(self, controls, durations, p=None, *, gradient=True):
+    def evaluate(self, controls, durations, p=None, *, gradient=True, node_terms=None):
         model = self.model
         dtype = np.result_type(durations, *controls, float)
         p = np.ascontiguousarray(model.p if p is None else p, dtype=dtype)
         T = np.ascontiguousarray(durations, dtype)
         m, P = model.m, len(model.phases)
-        U = (np.concatenate([np.asarray(c, dtype).reshape(ph.steps, m)
-                             for c, ph in zip(controls, model.phases)])
+        U = (np.concatenate([np.asarray(c, dtype).reshape(N, m)
+                             for c, N in zip(controls, self.steps)])
              if P > 1 else np.ascontiguousarray(controls[0], dtype).reshape(int(self._offs[-1]), m))
         X, S, K, Ls, res, gU, out = self._buffers_for(dtype)
         with np.errstate(all="ignore"):
-            cost = self._sweep(model.x0.astype(dtype), U, p, T, self._offs,
-                               float(model.symbolic.time_weight), 2 if gradient else 0,
-                               X, S, K, Ls, res,
-                               gU, out)
+            if node_terms is None:
+                cost = self._sweep(self.x0.astype(dtype), U, p, T, float(self.t0), self._offs,
+                                   float(model.symbolic.time_weight), 2 if gradient else 0,
+                                   X, S, K, Ls, res, gU, out)
+                node_cost = None
+            else:
+                cost, node_cost = self._phase_sweeps(U, p, T, gradient, node_terms,
+                                                     self._buffers_for(dtype))
         offs = self._offs
         states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]
         failure = None
-        if not np.isfinite(X).all():
-            t0 = 0.0
+        if not np.isfinite(X[:offs[-1] + P]).all():
+            t0 = float(self.t0)
             for i, ph in enumerate(model.phases):
                 if not np.isfinite(states[i]).all():
-                    failure = failure_point(states[i].real, t0, float(np.real(T[i])) / ph.steps,
-                                            ph.name)
+                    failure = failure_point(states[i].real, t0,
+                                            float(np.real(T[i])) / self.steps[i], ph.name)
                     break
                 t0 += float(np.real(T[i]))
         if failure is not None or not np.isfinite(cost):
@@ -412,7 +463,74 @@ class NumbaBackend(Backend):
                         point=out[P:2 * P].copy(),
                         residuals=[res[self._res[i]:self._res[i + 1]].copy() for i in range(P)],
                         failure=failure)
+        if node_cost is not None:
+            ev.extra["node_cost"] = node_cost
         if gradient and np.isfinite(cost):
             ev.grad_u = [gU[offs[i]:offs[i + 1]].copy() for i in range(P)]
             ev.grad_T = out[2 * P:].copy()
         return ev
+
+    def _phase_sweeps(self, U, p, T, gradient, hook, buffers):
+        """The fused sweep's work phase by phase, with the node hook between the halves.
+
+        Fills the same buffers as ``sweep`` (``out``: q, Φ, dJ/dT); the
+        hook's dx seeds enter the adjoint through ``backward_seed``, its du
+        is added to dJ/dU and its dt to the adjoints of each phase's step
+        and start.
+
+        Returns
+        -------
+        (J, node cost)
+            J includes the node cost; NaN when the trajectory is not finite
+            (the hook is then not run).
+        """
+        mod, model = self.module, self.model
+        X, S, K, Ls, res, gU, out = buffers
+        P, n, m = len(model.phases), model.n, model.m
+        offs, r = self._offs, self._res
+        dtype = X.dtype
+        tw = float(model.symbolic.time_weight)
+        zero = 0.0 * T[0]
+        t_start = [self.t0 + zero]
+        J = tw * zero
+        x = self.x0.astype(dtype)
+        for i in range(P):
+            a, b = int(offs[i]), int(offs[i + 1])
+            h = T[i] / (b - a)
+            Xi = X[a + i:b + i + 1]
+            q = getattr(mod, f"forward_{i}")(x, U[a:b], p, t_start[i], h, Xi, S[a:b], K[a:b],
+                                             Ls[a:b])
+            te = t_start[i] + T[i]
+            Phi = getattr(mod, f"point_{i}")(X[b + i], U[b - 1], p, te, res[r[i]:r[i + 1]])
+            out[i], out[P + i] = q, Phi
+            J += q + Phi + tw * T[i]
+            t_start.append(te)
+            x = X[b + i]
+        states = [X[offs[i] + i:offs[i + 1] + i + 1] for i in range(P)]
+        if not all(np.isfinite(s).all() for s in states):
+            return np.nan, np.nan
+        controls = [U[offs[i]:offs[i + 1]] for i in range(P)]
+        times = [node_time_grid(t_start[i], T[i], self.steps[i]) for i in range(P)]
+        terms = hook([s.copy() for s in states], [c.copy() for c in controls], times, p.copy())
+        dx, du, dt = node_seeds(terms, self.steps, n, m)
+        J += terms.cost
+        if not gradient:
+            return J, terms.cost
+        hs, ss = node_time_adjoints(dt)
+        lam = np.zeros(n, dtype)
+        Phx, Phu = np.empty(n, dtype), np.empty(m, dtype)
+        after = zero
+        for i in range(P - 1, -1, -1):
+            a, b = int(offs[i]), int(offs[i + 1])
+            h = T[i] / (b - a)
+            eb = getattr(mod, f"point_grad_{i}")(X[b + i], U[b - 1], p, t_start[i + 1], Phx, Phu)
+            lam += Phx
+            seed = np.ascontiguousarray(dx[i], dtype)
+            hb, sb = getattr(mod, f"backward_seed_{i}")(S[a:b], K[a:b], Ls[a:b], U[a:b], p,
+                                                        t_start[i], h, lam, gU[a:b], True, seed)
+            gU[b - 1] += Phu
+            gU[a:b] += du[i]
+            hb, sb = hb + hs[i], sb + ss[i]
+            out[2 * P + i] = hb / (b - a) + eb + after + tw
+            after += sb + eb
+        return J, terms.cost

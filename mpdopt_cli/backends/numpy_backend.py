@@ -17,13 +17,19 @@ L_u l̄_s, k̄_{s-1} += a_s h X̄_s, and λ = λ⁺ + Σ_s X̄_s.  The adjoints 
 step h and of the phase's start time are accumulated alongside, which is
 what makes dJ/dT_i exact.  At each phase end λ jumps by ∇_x Φ_i (the source
 paper's eq. 17).
+
+Node terms (:class:`~mpdopt_cli.backends.base.NodeTerms`) are evaluated by
+their hook between the two sweeps, on every trajectory's node states, and
+their seeds enter the adjoint at every node: λ_k += ∂c/∂x_k before step
+k - 1's adjoint.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .base import RK4_C, RK4_W, Backend, Evaluation, duration_gradient, failure_point
+from .base import (RK4_C, RK4_W, Backend, Evaluation, duration_gradient, failure_point,
+                   node_seeds, node_time_adjoints, node_time_grid)
 
 # Stage input X_s = x + A_s h k_{s-1}.
 _A = (0.0, 0.5, 0.5, 1.0)
@@ -69,13 +75,16 @@ def _phase_forward(ph, x_start, U, p, t_start, h):
     return X, S, K, Ls, q
 
 
-def _phase_backward(ph, S, K, Ls, U, p, t_start, h, lam):
+def _phase_backward(ph, S, K, Ls, U, p, t_start, h, lam, seed=None):
     """Adjoint sweep of one phase.
 
     Parameters
     ----------
     lam : (B, n)
         Adjoint of the phase's last node state (∇Φ_i already added).
+    seed : (N+1, B, n), optional
+        ∂c/∂x_k of node terms at every node, added to λ_k as the sweep
+        reaches node k (node N's before step N - 1, node 0's last).
 
     Returns
     -------
@@ -90,6 +99,8 @@ def _phase_backward(ph, S, K, Ls, U, p, t_start, h, lam):
     hh = h[:, None]
     for k in range(N - 1, -1, -1):
         u = U[:, k]
+        if seed is not None:
+            lam = lam + seed[k + 1]
         # x⁺ = x + h/6 Σ b_s k_s and q⁺ = q + h/6 Σ b_s l_s depend on h directly.
         hbar += sum(RK4_W[s] / 6.0 * ((K[k, s] * lam).sum(-1) + Ls[k, s]) for s in range(4))
         kbar = [RK4_W[s] / 6.0 * hh * lam for s in range(4)]
@@ -110,6 +121,8 @@ def _phase_backward(ph, S, K, Ls, U, p, t_start, h, lam):
                 hbar += _A[s] * (K[k, s - 1] * Xb).sum(-1)
         gU[:, k] = gu
         lam = lam_new
+    if seed is not None:
+        lam = lam + seed[0]
     return lam, gU, hbar, sbar
 
 
@@ -118,24 +131,30 @@ class NumpyBackend(Backend):
 
     name = "numpy"
 
-    def evaluate(self, controls, durations, p=None, *, gradient=True):
-        batch = [c[None] for c in controls]
+    def evaluate(self, controls, durations, p=None, *, gradient=True, node_terms=None):
+        batch = [np.asarray(c)[None] for c in controls]
         T = np.asarray(durations)
-        ev = self.evaluate_batch(batch, T[None], p, gradient=gradient)
-        return row(ev, 0, T, self.model, gradient=gradient)
+        ev = self.evaluate_batch(batch, T[None], p, gradient=gradient, node_terms=node_terms)
+        return row(ev, 0, T, self.model, gradient=gradient, t0=self.t0)
 
     def evaluate_batch(self, controls, durations, p=None, *, gradient=True,
-                       x0=None) -> Evaluation:
+                       x0=None, t0=None, node_terms=None) -> Evaluation:
         """Evaluate B trajectories at once.
 
         Parameters
         ----------
         controls : list of ndarray, each (B, N_i, m)
+            The step counts N_i are those of the arrays (the backend's own
+            by default, any for a batch of restarted solves).
         durations : ndarray, shape (B, P)
         p : ndarray, shape (n_p,) or (B, n_p), optional
             Parameters shared by the batch, or one row per trajectory.
         x0 : ndarray, shape (n,) or (B, n), optional
-            Initial states (default the model's).
+            Initial states (default the backend's).
+        t0 : float or ndarray, shape (B,), optional
+            Absolute start times (default the backend's).
+        node_terms : NodeHook or list of (NodeHook or None), optional
+            Node terms of every trajectory, or one hook per row.
 
         Returns
         -------
@@ -145,20 +164,20 @@ class NumpyBackend(Backend):
             (:func:`row` finds each trajectory's own).
         """
         model = self.model
-        p = model.p if p is None else np.asarray(p)
-        if p.ndim == 2:
-            # The generated callables read p[j]: with one row per trajectory
-            # that is the (B,) column, which broadcasts like x[..., j].
-            p = p.T
+        p_rows = model.p if p is None else np.asarray(p)
+        p = p_rows.T if p_rows.ndim == 2 else p_rows
+        # (The generated callables read p[j]: with one row per trajectory
+        # that is the (B,) column, which broadcasts like x[..., j].)
         T = np.asarray(durations)
         B = T.shape[0]
         dtype = np.result_type(T, p, *controls)
-        x = np.broadcast_to(model.x0 if x0 is None else x0, (B, model.n)).astype(dtype)
-        t0 = np.zeros(B, T.dtype)
+        x = np.broadcast_to(self.x0 if x0 is None else x0, (B, model.n)).astype(dtype)
+        t0 = np.broadcast_to(np.asarray(self.t0 if t0 is None else t0, float), (B,))
+        t0 = t0.astype(np.result_type(T.dtype, float))
         tapes, running, point, residuals = [], [], [], []
         with np.errstate(all="ignore"):
             for i, ph in enumerate(model.phases):
-                h = T[:, i] / ph.steps
+                h = T[:, i] / controls[i].shape[1]
                 X, S, K, Ls, q = _phase_forward(ph, x, controls[i], p, t0, h)
                 t_end = t0 + T[:, i]
                 Phi, res = ph.point(X[-1], controls[i][:, -1], p, t_end)
@@ -173,15 +192,61 @@ class NumpyBackend(Backend):
                     + model.symbolic.time_weight * T.sum(-1))
             # A state that blew up is never a finite J, whatever L sees.
             finite_x = np.stack([np.isfinite(t[0]).all(axis=(0, 2)) for t in tapes]).all(axis=0)
+            seeds = None
+            if node_terms is not None:
+                extra, seeds = self._node_terms(node_terms, tapes, controls, p_rows, T, finite_x,
+                                                dtype)
+                cost = cost + extra
             if not np.iscomplexobj(cost):
                 cost = np.where(np.isfinite(cost) & finite_x, cost, np.inf)
             ev = Evaluation(cost=cost, states=[t[0] for t in tapes], running=running_arr,
                             point=point_arr, residuals=residuals)
+            if seeds is not None:
+                ev.extra["node_cost"] = extra
             if gradient:
-                self._adjoint(ev, tapes, controls, p, T)
+                self._adjoint(ev, tapes, controls, p, T, seeds)
         return ev
 
-    def _adjoint(self, ev, tapes, controls, p, T):
+    def _node_terms(self, hooks, tapes, controls, p_rows, T, finite_x, dtype):
+        """Run the node hook of every trajectory on its forward sweep.
+
+        Returns
+        -------
+        cost : ndarray, shape (B,)
+            The hooks' costs (NaN for a trajectory that is not finite: the
+            hook is not run on it).
+        seeds : (dx, du, hbar, sbar)
+            dx per phase (N_i + 1, B, n), du per phase (B, N_i, m), and the
+            node times' adjoints of each phase's step and start, (B, P).
+        """
+        model = self.model
+        B, P = T.shape[0], len(model.phases)
+        steps = [c.shape[1] for c in controls]
+        if callable(hooks):
+            hooks = [hooks] * B
+        cost = np.zeros(B, dtype)
+        dx = [np.zeros((N + 1, B, model.n), dtype) for N in steps]
+        du = [np.zeros((B, N, model.m), dtype) for N in steps]
+        hbar, sbar = np.zeros((B, P), dtype), np.zeros((B, P), dtype)
+        for b, hook in enumerate(hooks):
+            if hook is None:
+                continue
+            if not finite_x[b]:
+                cost[b] = np.nan
+                continue
+            pb = p_rows[b] if p_rows.ndim == 2 else p_rows
+            times = [node_time_grid(tape[4][b], T[b, i], N)
+                     for i, (tape, N) in enumerate(zip(tapes, steps))]
+            terms = hook([tape[0][:, b] for tape in tapes], [c[b] for c in controls], times, pb)
+            tdx, tdu, tdt = node_seeds(terms, steps, model.n, model.m)
+            cost[b] = terms.cost
+            for i in range(P):
+                dx[i][:, b] = tdx[i]
+                du[i][b] = tdu[i]
+            hbar[b], sbar[b] = node_time_adjoints(tdt)
+        return cost, (dx, du, hbar, sbar)
+
+    def _adjoint(self, ev, tapes, controls, p, T, seeds=None):
         model = self.model
         P = len(model.phases)
         B = T.shape[0]
@@ -195,17 +260,21 @@ class NumpyBackend(Backend):
             U = controls[i]
             Phi_x, Phi_u, Phi_t = ph.point_grad(X[-1], U[:, -1], p, t_end)
             lam = lam + Phi_x  # the adjoint's jump at the phase end (eq. 17)
-            lam, gU, hb, sb = _phase_backward(ph, S, K, Ls, U, p, t0, h, lam)
+            lam, gU, hb, sb = _phase_backward(ph, S, K, Ls, U, p, t0, h, lam,
+                                              seed=None if seeds is None else seeds[0][i])
             gU[:, -1] += Phi_u
+            if seeds is not None:
+                gU = gU + seeds[1][i]
+                hb, sb = hb + seeds[2][:, i], sb + seeds[3][:, i]
             grads[i] = gU
             hbar[:, i], sbar[:, i], ebar[:, i] = hb, sb, Phi_t
-        steps = np.array([ph.steps for ph in model.phases], float)
+        steps = np.array([c.shape[1] for c in controls], float)
         ev.grad_T = duration_gradient(hbar, sbar, ebar, steps, model.symbolic.time_weight)
         ev.grad_u = grads
 
 
 def row(ev: Evaluation, b: int, durations: np.ndarray, model, *,
-        gradient: bool = True) -> Evaluation:
+        gradient: bool = True, t0: float = 0.0) -> Evaluation:
     """Trajectory ``b`` of a batched evaluation, as :meth:`NumpyBackend.evaluate` returns it.
 
     Parameters
@@ -216,12 +285,14 @@ def row(ev: Evaluation, b: int, durations: np.ndarray, model, *,
         That trajectory's phase durations (to place its failure in time).
     gradient : bool
         Whether to include the gradient (None otherwise).
+    t0 : float
+        That trajectory's start time (absolute, seconds).
     """
     states = [s[:, b] for s in ev.states]
-    failure, t0 = None, 0.0
+    failure = None
     for ph, X, T in zip(model.phases, states, durations):
         if not np.isfinite(X).all():
-            failure = failure_point(X.real, float(np.real(t0)), float(np.real(T / ph.steps)),
+            failure = failure_point(X.real, float(np.real(t0)), float(np.real(T / (len(X) - 1))),
                                     ph.name)
             break
         t0 = t0 + T
@@ -230,4 +301,5 @@ def row(ev: Evaluation, b: int, durations: np.ndarray, model, *,
         cost=ev.cost[b], states=states, running=ev.running[b],
         point=ev.point[b], residuals=[r[b] for r in ev.residuals],
         grad_u=[g[b] for g in ev.grad_u] if keep else None,
-        grad_T=ev.grad_T[b] if keep else None, failure=failure)
+        grad_T=ev.grad_T[b] if keep else None, failure=failure,
+        extra={k: v[b] for k, v in ev.extra.items()})
