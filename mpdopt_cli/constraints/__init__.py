@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ProblemError
-from .augmented import PENALTY_CAP, Measure, Outcome, initial_state, measure
+from .augmented import PENALTY_CAP, PENALTY_FACTOR, STALL_RAISES, Measure, Outcome, initial_state, measure
 from .nodes import Multipliers, NodeConstraints, make_hook
 from .spec import Constraint, has_hard_constraints, lower_constraints, soft_problem
 
@@ -128,7 +128,11 @@ def outcome_message(outcome: Outcome, entries: list[dict], tol: float, base: str
     text = worst_message(entries, tol) + f" after {tail}"
     if outcome.opt is not None and not outcome.opt.success:
         text = f"{base}; {text}"
-    if outcome.capped:
+    if outcome.reason == "stalled":
+        text += ("; the largest violation stopped falling while the penalties rose "
+                 f"{PENALTY_FACTOR ** STALL_RAISES:g}-fold, so the constraints may be "
+                 "infeasible together")
+    elif outcome.capped:
         text += (f"; a penalty reached its cap ({PENALTY_CAP:g} x its start), so the "
                  "constraints may be infeasible together")
     elif outcome.reason == "iterations":

@@ -40,13 +40,18 @@ PENALTY_FACTOR = 10.0
 #: Largest penalty, as a multiple of the starting one.
 PENALTY_CAP = 1e8
 #: A violation must fall below this fraction of its previous value.
-PROGRESS = 0.25
+PROGRESS = 0.1
 #: Inner tolerance (on the projected gradient, as ``gtol``) of the first outer iteration.
 INNER_START = 1e-3
 #: Factor on the inner tolerance per outer iteration (down to the file's gtol).
 INNER_FACTOR = 1e-2
 #: Most outer iterations.
 MAX_OUTER = 60
+#: Infeasibility: after this many penalty raises in a row the largest scaled
+#: violation must have fallen below STALL_FALL of its value before them (a
+#: feasible problem's falls about as fast as 1/penalty), else the loop stops.
+STALL_RAISES = 3
+STALL_FALL = 0.5
 
 
 @dataclass
@@ -191,6 +196,7 @@ def solve(layout, nodes: NodeConstraints, w0: np.ndarray, run: dict, inner, *,
     omega = gtol_final if warm else max(gtol_final, INNER_START)
     w = w0
     opt, final, converged, reason = None, start, False, "iterations"
+    raised, trail = 0, [float(np.max(start.violation / state.scale, initial=0.0))]
 
     def each(res):
         m = measure(layout, nodes, res.x)
@@ -238,21 +244,27 @@ def solve(layout, nodes: NodeConstraints, w0: np.ndarray, run: dict, inner, *,
             # pushed (ALGENCAN's rule, per constraint).
             scaled = final.violation / state.scale
             level = PROGRESS * float(np.max(last / state.scale, initial=0.0))
-            stalled = True
+            bumped, falling = False, False
             for k in range(len(nodes)):
                 v = final.violation[k]
                 if v > tol and scaled[k] > level:
                     cap = PENALTY_CAP * state.start[k]
                     if state.penalty[k] < cap:
                         state.penalty[k] = min(state.penalty[k] * PENALTY_FACTOR, cap)
-                        stalled = False
+                        bumped = True
                     else:
                         capped = True
                 elif v > tol:
-                    stalled = False  # still falling
+                    falling = True
             last = final.violation
-            if worst > tol and stalled and omega <= gtol_final:
+            if worst > tol and not (bumped or falling) and omega <= gtol_final:
                 reason = "capped"
+                break
+            raised = raised + 1 if bumped else 0
+            trail.append(float(np.max(scaled, initial=0.0)))
+            if worst > tol and raised >= STALL_RAISES and \
+                    trail[-1] > STALL_FALL * trail[-1 - STALL_RAISES]:
+                reason = "stalled"
                 break
             if outer >= MAX_OUTER:
                 reason = "outer"

@@ -49,9 +49,11 @@ class DiscreteDoubleIntegrator:
     x0 : array_like, shape (2,)
     Qx : array_like, shape (2, 2)
     Qu : float
+    qx : array_like, shape (2,), optional
+        A linear running cost qxᵀx beside the quadratic terms.
     """
 
-    def __init__(self, T: float, N: int, x0, Qx, Qu: float) -> None:
+    def __init__(self, T: float, N: int, x0, Qx, Qu: float, qx=None) -> None:
         h = T / N
         A, B, stages, E_u = rk4_stage_maps(h)
         x0 = np.asarray(x0, float)
@@ -66,8 +68,11 @@ class DiscreteDoubleIntegrator:
             X0[k + 1] = A @ X0[k]
         # per-step cost ½ zᵀ W z of z = [x_k; u_k], RK4's quadrature of L on its stages
         W = np.zeros((3, 3))
+        lin = np.zeros(3)
+        qx = np.zeros(2) if qx is None else np.asarray(qx, float)
         for weight, S in zip((1, 2, 2, 1), stages):
             W += h / 6 * weight * (S.T @ Qx @ S + Qu * E_u.T @ E_u)
+            lin += h / 6 * weight * (S.T @ qx)
         H = np.zeros((N, N))
         c = np.zeros(N)
         c0 = 0.0
@@ -75,8 +80,8 @@ class DiscreteDoubleIntegrator:
             Z = np.vstack([M[k], np.eye(N)[k:k + 1]])       # z_k = Z U + z0
             z0 = np.concatenate([X0[k], [0.0]])
             H += Z.T @ W @ Z
-            c += Z.T @ W @ z0
-            c0 += 0.5 * z0 @ W @ z0
+            c += Z.T @ (W @ z0 + lin)
+            c0 += 0.5 * z0 @ W @ z0 + lin @ z0
         self.H, self.c, self.c0, self.M, self.X0, self.N, self.h = H, c, c0, M, X0, N, h
 
     def cost(self, U) -> float:
@@ -89,6 +94,11 @@ class DiscreteDoubleIntegrator:
     def states(self, U) -> np.ndarray:
         """Node states, shape (N + 1, 2)."""
         return self.X0 + np.einsum("kin,n->ki", self.M, np.asarray(U, float))
+
+    def node_controls(self, U) -> np.ndarray:
+        """The control at every node: u_k at k < N, the last one again at N."""
+        U = np.asarray(U, float)
+        return np.concatenate([U, U[-1:]])
 
     def kkt_terminal(self, target) -> tuple[np.ndarray, np.ndarray]:
         """Minimiser of J subject to x_N = target: the KKT system solved directly.
