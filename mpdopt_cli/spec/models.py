@@ -21,6 +21,7 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, PlainValidato
 
 from ..errors import ProblemError
 from .matrices import is_number, normalize_matrix_spec, show_value
+from .mpc import Mpc
 
 
 def _check_expr(value: Any) -> float | int | str:
@@ -407,6 +408,7 @@ class Problem(_Table):
         default_factory=dict, description=(
             "Hard box bounds [lower, upper] on states, by name, at every node of every "
             "phase; inf / -inf for none (.inf / -.inf in YAML)."))
+    mpc: Mpc | None = Field(None, description="Closed-loop MPC against a simulated plant.")
 
     _source: str | None = PrivateAttr(None)
     _overrides: list[str] = PrivateAttr(default_factory=list)
