@@ -19,8 +19,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from typer.testing import CliRunner
 
 from mpdopt_cli import solve
+from mpdopt_cli.cli import app
 from mpdopt_cli.spec import problem_from_dict
 
 
@@ -83,9 +85,10 @@ def test_command_line_writes_the_partial_result(tmp_path):
     path = tmp_path / "fault.yaml"
     path.write_text(yaml.safe_dump(data))
     mpdopt = Path(sys.executable).parent / "mpdopt"
-    check = subprocess.run([str(mpdopt), "check", str(path)], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=600)
-    assert check.returncode == 0, check.stderr[-2000:]
+    # check accepts the file (the fault is in its numbers, seen only by a
+    # solve); in this process: the command line's start is the solve's part
+    check = CliRunner().invoke(app, ["check", str(path)])
+    assert check.exit_code == 0, check.output[-2000:]
     proc = subprocess.run([str(mpdopt), "solve", str(path), "--out", str(tmp_path / "r"),
                            "--quiet"], cwd=tmp_path, capture_output=True, text=True,
                           timeout=600)
