@@ -263,6 +263,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         result.projected_gradient_norm = gnorm
     # ddp's step search is its own rollout, not the file's line search
     result.method = method
+    result.gains = None if opt is None else opt.get("gains")
     result.line_search = "rollout" if method == "ddp" else line_search
     result.failure = failure
     result.timings = {"load_s": 0.0, **(timings or {}), "compile_s": compile_s,

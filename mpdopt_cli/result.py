@@ -120,6 +120,9 @@ class Result:
     source: str | None = None
     problem_spec: Any = None
     report_errors: list[str] = field(default_factory=list)
+    #: Feedback gains of the ddp method, per phase (N_i, m, n): between two
+    #: plans u = u_plan + K (x - x_plan) at each step; None for other methods.
+    gains: list[np.ndarray] | None = None
     #: Largest violation of a hard constraint (None: the problem has none).
     constraint_violation: float | None = None
     #: One dict per hard constraint (see :func:`mpdopt_cli.constraints.report`):

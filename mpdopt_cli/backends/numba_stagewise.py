@@ -36,6 +36,8 @@ with the very same arithmetic):
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from ..cache import import_source
@@ -47,27 +49,34 @@ from .stage_kernels import CONGRUENCE, REAL, REFERENCE
 
 
 def _horizon_source(model) -> str:
-    """``stage_data`` and ``rollout`` over all phases (unrolled, like ``sweep``)."""
+    """``stage_data`` and ``rollout`` over all phases (unrolled, like ``sweep``).
+
+    The start state ``x0``, the start time ``ts`` (a float) and the step
+    counts (``offs``) are run-time inputs: a restarted problem runs the same
+    compiled code.
+    """
     P = len(model.phases)
     r = residual_offsets(model)
     data = []
     # the real kernel and its complex-step reference, each over all phases backwards
     for name, phase_kernel in (("stage_data", "stage_data"), ("stage_data_real", "stage_real")):
         data += ['@njit(cache=True, error_model="numpy")',
-                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx):",
+                 # ts, the absolute start time, last and optional: callers
+                 # that predate it keep their signature
+                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
                  "    lam = np.zeros(X.shape[1])"]
         for i in range(P - 1, -1, -1):
             # the phase index as np.int64: a bare literal would make numba
             # compile the shared kernel once per index
             data += [f"    a, b = offs[{i}], offs[{i + 1}]",
-                     f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, lam, "
+                     f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, ts, lam, "
                      f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}))"]
         data += ["    return lam", "", ""]
     roll = ['@njit(cache=True, error_model="numpy")',
-            "def rollout(x0, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
+            "def rollout(x0, ts, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
             f"    n = {model.n}", f"    m = {model.m}", "    ub = np.empty((1, m))",
             "    xs = np.empty(n)", "    ks = np.empty((4, n))",
-            "    J = 0.0", "    t0 = 0.0"]
+            "    J = 0.0", "    t0 = ts"]
     for i in range(P):
         prev = "x0" if i == 0 else f"X[offs[{i}] + {i - 1}]"
         roll += [
@@ -158,13 +167,22 @@ class Stagewise:
         step also moves them.
     """
 
-    def __init__(self, model, sweep_module, durations: bool = False) -> None:
+    def __init__(self, model, sweep_module, durations: bool = False, *, x0=None,
+                 t0: float = 0.0, steps=None) -> None:
         self.model = model
-        steps = [ph.steps for ph in model.phases]
+        self.nth = len(model.phases) if durations else 0
+        self.module = load_module(model, sweep_module, self.nth)
+        self.time_weight = float(model.symbolic.time_weight)
+        self._riccati = sized_riccati(model.n + self.nth, model.m)
+        self._start(x0, t0, steps)
+        self._warm()
+
+    def _start(self, x0, t0, steps) -> None:
+        """Set the start state, start time and step counts; size the buffers."""
+        model = self.model
+        steps = [ph.steps for ph in model.phases] if steps is None else list(steps)
         self.offs = np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
         K, P, n, m = int(self.offs[-1]), len(steps), model.n, model.m
-        self.nth = P if durations else 0
-        self.module = load_module(model, sweep_module, self.nth)
         na = n + self.nth
         self.A = np.zeros((K, na, na))
         self.A[:, n:, n:] = np.eye(self.nth)  # dT/dt = 0
@@ -178,10 +196,28 @@ class Stagewise:
         self.s0 = np.zeros(na)
         self.res = np.zeros(residual_offsets(model)[-1])
         self.nodes = K + P
-        self.x0 = np.ascontiguousarray(model.x0, dtype=float)
-        self.time_weight = float(model.symbolic.time_weight)
-        self._riccati = sized_riccati(na, m)
-        self._warm()
+        self.x0 = np.ascontiguousarray(model.x0 if x0 is None else x0, dtype=float)
+        #: Absolute start time of the horizon, seconds.
+        self.t0 = float(t0)
+
+    def restarted(self, x0=None, t0: float = 0.0, steps=None) -> "Stagewise":
+        """The same compiled kernels from another start state, start time and step counts.
+
+        Nothing is generated or compiled (every one of them is a run-time
+        input of the kernels); only the buffers are new.
+        """
+        new = copy.copy(self)
+        new._start(x0, t0, steps)
+        return new
+
+    def gains(self) -> list[np.ndarray]:
+        """The feedback gains K_k on the model's states, per phase, each (N_i, m, n).
+
+        Copies of the last :meth:`riccati`'s (u = ū + K (x − x̄) at step k).
+        """
+        n = self.model.n
+        return [self.Kfb[self.offs[i]:self.offs[i + 1], :, :n].copy()
+                for i in range(len(self.offs) - 1)]
 
     def _warm(self) -> None:
         """Compile (or load from numba's cache) every kernel now, at u = 0."""
@@ -205,7 +241,7 @@ class Stagewise:
             dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
         self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H,
-                                    self.gu, self.gx)
+                                    self.gu, self.gx, self.t0)
         return self.gu
 
     def riccati(self, U, delta, lo, hi):
@@ -224,6 +260,6 @@ class Stagewise:
         nominal, fed back through the gains' duration columns.
         """
         dT = np.zeros(len(T)) if dT is None else np.ascontiguousarray(dT, float)
-        return self.module.rollout(self.x0, U, X, self.kff, self.Kfb, float(alpha), p,
+        return self.module.rollout(self.x0, self.t0, U, X, self.kff, self.Kfb, float(alpha), p,
                                    np.ascontiguousarray(T, float), dT, self.offs, lo, hi,
                                    self.time_weight, U_new, X_new, self.res)

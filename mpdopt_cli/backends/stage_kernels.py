@@ -23,9 +23,9 @@ derivatives (``hess_{i}``, ``point_hess_{i}`` on their active blocks
 
 REFERENCE = '''
 @njit(cache=True, error_model="numpy")
-def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx, ip):
+def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
-    # phase durations; ip: the phase's index (a run-time input, so that the
+    # phase durations; ts: the horizon's absolute start time; ip: the phase's index (a run-time input, so that the
     # phases sharing this body share its compiled code too).  nth: 0, or P when the durations are states of the
     # recursion (directions and rows ordered x, T, u).  lam (n,): the adjoint
     # just after the phase's end, before its point-cost jump; overwritten
@@ -72,7 +72,7 @@ def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx, ip):
             else:
                 uc[0, d - na] += 1j * eps
             # h = T_i / N_i, the step's start t0_i + k h, the phase's end t0_i + T_i
-            t0c = 0.0 * Tc[0]
+            t0c = ts + 0.0 * Tc[0]
             for j in range(ip):
                 t0c += Tc[j]
             hc = Tc[ip] / N
@@ -127,7 +127,7 @@ def stage_data_{i}(X, U, p, T, lam, A, B, H, gu, gx, ip):
 '''
 REAL = '''
 @njit(cache=True, error_model="numpy")
-def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx, ip):
+def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
     # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
     # Per step: the RK4 stages forward with their Jacobians, carried as
@@ -147,7 +147,7 @@ def stage_real_{i}(X, U, p, T, lam, A, B, H, gu, gx, ip):
     nv = na + m
     nq = n + m + 1
     npar = p.shape[0]
-    t0 = 0.0
+    t0 = ts
     for j in range(ip):
         t0 += T[j]
     h = T[ip] / N

@@ -70,16 +70,33 @@ def applicable(layout) -> str | None:
 
 
 def stagewise_for(layout):
-    """The (cached) stagewise kernels of the layout's model."""
+    """The stagewise kernels of the layout's model, from the layout's start.
+
+    Built (code generated, compiled or loaded) once per backend and its
+    :meth:`~mpdopt_cli.backends.base.Backend.restarted` copies; a layout
+    from :meth:`~mpdopt_cli.backends.layout.Layout.restart` gets the same
+    kernels with its own start state, start time and step counts.
+    """
     kernels = getattr(layout, "_stagewise", None)
     if kernels is None:
-        from ..backends.numba_backend import load_module as load_sweep
-        from ..backends.numba_stagewise import Stagewise
-
         backend = layout.backend
-        sweep = getattr(backend, "module", None) or load_sweep(layout.model)[0]
-        kernels = layout._stagewise = Stagewise(layout.model, sweep,
-                                                durations=bool(layout.free))
+        shared = getattr(backend, "shared", None)
+        key = ("stagewise", bool(layout.free))
+        base = None if shared is None else shared.get(key)
+        x0 = getattr(backend, "x0", None)
+        t0 = float(getattr(backend, "t0", 0.0))
+        if base is None:
+            from ..backends.numba_backend import load_module as load_sweep
+            from ..backends.numba_stagewise import Stagewise
+
+            sweep = getattr(backend, "module", None) or load_sweep(layout.model)[0]
+            kernels = Stagewise(layout.model, sweep, durations=bool(layout.free), x0=x0,
+                                t0=t0, steps=layout.steps)
+            if shared is not None:
+                shared[key] = kernels
+        else:
+            kernels = base.restarted(x0, t0, layout.steps)
+        layout._stagewise = kernels
     return kernels
 
 
@@ -252,7 +269,10 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
     -------
     OptimizeResult
         The fields of :func:`mpdopt_cli.optimize.minimize`'s result, with
-        ``nhev`` the number of stagewise Hessians formed.
+        ``nhev`` the number of stagewise Hessians formed and ``gains`` the
+        feedback gains of the last accepted step's backward pass, per phase
+        (N_i, m, n): u = u_plan + K (x - x_plan) at each step (None when the
+        start is not finite).
     """
     why = applicable(layout)
     if why is not None:
@@ -278,13 +298,26 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
     kern.Kfb[:] = 0.0
     with np.errstate(all="ignore"):
         f = kern.rollout(U.copy(), X, 0.0, T, p, lo, hi, U, X) + dur.penalty(z)[0]
-    st = {"nit": 0, "f": f, "g": None, "pg": None, "nhev": 0}
+    st = {"nit": 0, "f": f, "g": None, "pg": None, "nhev": 0, "gains": None}
     costs, steps = [f], []
+
+    def feedback():
+        """The gains of the last accepted step's backward pass; without one (a
+        start that is already a solution) those of a pass at the final point,
+        whose stage data are the last formed (δ on the inertia schedule)."""
+        if st["gains"] is not None or st["g"] is None:
+            return st["gains"]
+        delta = 0.0
+        while delta <= DELTA_MAX:
+            if kern.riccati(U, delta, lo, hi)[0]:
+                return kern.gains()
+            delta = DELTA_0 if delta == 0.0 else delta * 100.0
+        return None
 
     def finish(key, **values):
         status, success, message = outcome(key, **values)
         g, pg = st["g"], st["pg"]
-        return OptimizeResult(
+        return OptimizeResult(gains=feedback(),
             x=np.concatenate([U.reshape(-1), z]), fun=float(st["f"]),
             jac=None if g is None else g.copy(), nit=st["nit"],
             nfev=layout.nfev, njev=st["nhev"], nhev=st["nhev"], status=status,
@@ -388,6 +421,8 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                                   "no positive definite Newton model")
             if delta > 0.0:
                 delta_last = delta
+            # u = ū + K (x - x̄) about the nominal this pass linearised
+            st["gains"] = kern.gains()
             U, U_try = U_try, U
             X, X_try = X_try, X
             z, T = z_new, T_new
