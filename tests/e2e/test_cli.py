@@ -26,10 +26,12 @@ def test_solve_json_prints_the_summary(tmp_path):
 def test_set_changes_the_result(tmp_path):
     base = json.loads(run_mpdopt("solve", LQ, "--out", tmp_path / "a", "--json", "-q",
                                  cwd=tmp_path).stdout)
-    # lbfgs for the changed model: an optimum either way (tests/optimize
-    # holds ddp to the LQ optimum), without compiling ddp's kernels twice.
+    # lbfgs on the reference backend for the changed model (a weight is a
+    # constant of the compiled kernels): an optimum either way (tests/optimize
+    # holds ddp to the LQ optimum), without compiling a second model.
     heavier = json.loads(run_mpdopt("solve", LQ, "--out", tmp_path / "b", "--json", "-q",
-                                    "--method", "lbfgs", "--set", "phases[0].cost.Qu=1.0",
+                                    "--method", "lbfgs", "--backend", "numpy",
+                                    "--set", "phases[0].cost.Qu=1.0",
                                     "--set", "phases[0].steps=50", cwd=tmp_path).stdout)
     assert heavier["phases"][0]["steps"] == 50
     assert heavier["cost"] > base["cost"]  # a costlier control can only raise the optimum
