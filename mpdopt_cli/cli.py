@@ -29,6 +29,22 @@ SetOption = Annotated[Optional[list[str]], typer.Option(
                   "phases[0].steps=400 (repeatable).", show_default=False)]
 
 
+def _command(name: str):
+    """The function of command ``name``, its module imported now.
+
+    The import is most of a command's start (numba, matplotlib): a Ctrl-C
+    during it is one line and exit 130, as at any other moment (typer itself
+    would exit 130 silently).
+    """
+    from importlib import import_module
+
+    from .launch import interrupted
+    try:
+        return getattr(import_module(f".commands.{name}", __package__), f"{name}_command")
+    except KeyboardInterrupt:
+        interrupted()
+
+
 def _version(value: bool) -> None:
     if value:
         from . import __version__
@@ -66,8 +82,7 @@ def solve(file: ProblemFile, overrides: SetOption = None,
 
     Example: mpdopt solve problems/cartpole-swingup.toml --out results/cp --set phases[0].steps=200
     """
-    from .commands.solve import solve_command
-    solve_command(file, out, overrides or [], method, max_iter, backend, init, quiet, as_json)
+    _command("solve")(file, out, overrides or [], method, max_iter, backend, init, quiet, as_json)
 
 
 @app.command("check")
@@ -76,8 +91,7 @@ def check(file: ProblemFile, overrides: SetOption = None) -> None:
 
     Example: mpdopt check problems/rover-upright.toml
     """
-    from .commands.check import check_command
-    check_command(file, overrides or [])
+    _command("check")(file, overrides or [])
 
 
 @app.command("plot")
@@ -89,8 +103,7 @@ def plot(folders: Annotated[list[Path], typer.Argument(help="One or more results
 
     Example: mpdopt plot results/rover-upright results/rover-upright-smooth
     """
-    from .commands.plot import plot_command
-    plot_command(folders, out)
+    _command("plot")(folders, out)
 
 
 @app.command("schema")
@@ -99,8 +112,7 @@ def schema() -> None:
 
     Example: mpdopt schema > problem.schema.json
     """
-    from .commands.schema import schema_command
-    schema_command()
+    _command("schema")()
 
 
 @app.command("batch")
@@ -145,8 +157,7 @@ def batch(paths: Annotated[list[Path], typer.Argument(
 
     Example: mpdopt batch problems/ --out results/ci --junit results/ci/junit.xml
     """
-    from .commands.batch import batch_command
-    batch_command(paths, out, jobs, junit, sweeps or [], overrides or [], method, max_iter,
+    _command("batch")(paths, out, jobs, junit, sweeps or [], overrides or [], method, max_iter,
                   backend, figures, dask, quiet, timeout)
 
 

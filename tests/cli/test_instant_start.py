@@ -196,3 +196,30 @@ def test_check_decides_ddp_and_node_controls_as_a_solve_does(tmp_path, smoothing
     assert layout.node_controls == prep.layout.node_controls
     assert _ddp_refusal(layout) == ddp.applicable(prep.layout)
     assert method == prep.method
+
+
+# --- Ctrl-C while a command's module loads ------------------------------------------
+
+INTERRUPT_ON_IMPORT = textwrap.dedent("""
+    import sys
+    module, sys.argv = sys.argv[1], ["mpdopt"] + sys.argv[2:]
+    class Interrupt:
+        def find_spec(self, name, path=None, target=None):
+            if name == module:  # as the signal would, while that module loads
+                raise KeyboardInterrupt
+    sys.meta_path.insert(0, Interrupt())
+    from mpdopt_cli.launch import main
+    main()
+""")
+
+
+@pytest.mark.parametrize("module,args", [
+    ("typer", ["--help"]),                                # the command line itself
+    ("mpdopt_cli.commands.schema", ["schema"]),           # a command's own module
+    ("numpy", ["check", str(LQ)]),                        # what that module loads
+])
+def test_ctrl_c_while_a_command_loads_is_one_line_and_exit_130(tmp_path, module, args):
+    proc = subprocess.run([sys.executable, "-c", INTERRUPT_ON_IMPORT, module, *args],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.strip() == "mpdopt: interrupted"
