@@ -182,6 +182,8 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         compile_s = prep.compile_s
     spec = prep.problem
     opts = spec.solver
+    if prep.hard is not None:  # a restarted layout gets the constraints' terms on its grid
+        prep.hard.on(prep.layout)
     requested = method or opts.method
     method = prep.resolve(method) if method else prep.method
     line_search = line_search or opts.line_search
@@ -451,8 +453,9 @@ def _constrained(prep: Prepared, w0: np.ndarray, stages: list[float], run: dict,
         return opt, nit
 
     previous = getattr(init, "constraint_state", None) if isinstance(init, Result) else None
-    return augmented.solve(prep.layout, prep.hard.nodes, w0, run, inner,
-                           tol=prep.hard.tol, previous=previous, callback=callback)
+    hard = prep.hard.on(prep.layout)
+    return augmented.solve(prep.layout, hard.nodes, w0, run, inner,
+                           tol=hard.tol, previous=previous, callback=callback)
 
 
 def _constraint_results(prep: Prepared, result: Result, w: np.ndarray, outcome, failure,
@@ -463,7 +466,7 @@ def _constraint_results(prep: Prepared, result: Result, w: np.ndarray, outcome, 
     ``constraint_tol``; otherwise the message names the worst constraint.
     """
     from .constraints import augmented, outcome_message, report, state_bounds
-    hard = prep.hard
+    hard = prep.hard.on(prep.layout)
     final = augmented.measure(prep.layout, hard.nodes, w)
     state = outcome.state if outcome is not None else hard.state
     entries = report(hard, final, state)

@@ -60,9 +60,33 @@ class HardConstraints:
                     f"{v:.3g} > constraint_tol {self.tol:g}), and no decision can change it",
                     file=problem.source, path=c.path,
                     hint="change the initial state or the bound")
+        self.layout, self.base = layout, None
         self.start = measure(layout, self.nodes, layout.initial())
         self.state = initial_state(self.nodes, self.start, self.tol)
         layout.node_terms = make_hook(self.nodes, self.state)
+
+    def on(self, layout) -> "HardConstraints":
+        """These constraints on ``layout``: this object, or for a layout from
+        ``Layout.restart`` (other step counts, start state or time) a copy whose
+        node functions (the same generated code) and hook fit its grid.
+
+        A restarted start state is a measurement, not a file's bad input: it
+        is not checked (the first node of a constraint that no decision can
+        change is left out of the terms anyway).
+        """
+        if layout is self.layout:
+            return self
+        if getattr(layout, "_hard", None) is not None and layout._hard.base is self:
+            return layout._hard
+        copy = object.__new__(HardConstraints)
+        copy.__dict__.update(self.__dict__)
+        copy.base, copy.layout = self, layout
+        copy.nodes = self.nodes.on_steps(list(layout.steps))
+        copy.start = measure(layout, copy.nodes, layout.initial())
+        copy.state = initial_state(copy.nodes, copy.start, self.tol)
+        layout.node_terms = make_hook(copy.nodes, copy.state)
+        layout._hard = copy
+        return copy
 
     @property
     def soft_penalties(self) -> bool:

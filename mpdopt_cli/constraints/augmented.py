@@ -50,7 +50,7 @@ MAX_OUTER = 60
 #: Infeasibility: after this many penalty raises in a row the largest scaled
 #: violation must have fallen below STALL_FALL of its value before them (a
 #: feasible problem's falls about as fast as 1/penalty), else the loop stops.
-STALL_RAISES = 3
+STALL_RAISES = 4
 STALL_FALL = 0.5
 
 

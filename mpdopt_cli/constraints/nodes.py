@@ -65,6 +65,13 @@ class NodeConstraints:
             self._functions[i] = compile_source(source, NUMPY_PRELUDE,
                                                 f"constraints of phase {i + 1}")[name]
 
+    def on_steps(self, steps: list[int]) -> "NodeConstraints":
+        """The same constraints (and generated functions) on other step counts."""
+        copy = object.__new__(NodeConstraints)
+        copy.__dict__.update(self.__dict__)
+        copy.steps = list(steps)
+        return copy
+
     def __len__(self) -> int:
         return len(self.constraints)
 

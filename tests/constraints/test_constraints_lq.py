@@ -55,3 +55,22 @@ def test_warm_start_reuses_multipliers():
     assert again.outer_iterations == 1
     assert again.nit <= 2
     assert abs(again.cost - first.cost) < 1e-9
+
+
+def test_restarted_layout_gets_the_constraints_on_its_grid():
+    """A layout from Layout.restart (other steps, start state and time) is solved with
+    the constraints on its own nodes: the terminal equality holds from there too."""
+    problem = problem_from_dict(double_integrator("lbfgs"))
+    prep = api.prepare(problem)
+    original = prep.layout
+    prep.layout = original.restart(x0=[0.2, 0.1], t0=0.25, steps=[12], durations=[0.75])
+    assert prep.layout.node_terms is None
+    result = api.solve(prep)
+    assert result.success, result.message
+    assert result.method == "lbfgs"
+    assert len(result.t) == 13 and abs(result.t[0] - 0.25) < 1e-15
+    assert np.allclose(result.x[-1], [1.0, 0.0], atol=1e-9)
+    ref = DiscreteDoubleIntegrator(0.75, 12, [0.2, 0.1], QX, 1.0)
+    U_star, _ = ref.kkt_terminal([1.0, 0.0])
+    assert np.max(np.abs(result.u[:-1, 0] - U_star)) < 1e-8
+    assert prep.layout.node_terms is not None and original.node_terms is not None
