@@ -8,12 +8,23 @@ os.environ.setdefault("MPDOPT_CACHE_DIR", str(Path(__file__).resolve().parent.pa
                                               / ".venv" / "mpdopt-cache"))
 
 
+#: Tests that read the examples' solves made beside the session: run last,
+#: so the solves have the whole session to run in.
+_LAST = ("test_example_solves_and_reintegrates", "test_row_is_what_the_example_gives")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items[:] = ([item for item in items if getattr(item, "originalname", None) not in _LAST]
+                + [item for item in items if getattr(item, "originalname", None) in _LAST])
+
+
 def pytest_collection_finish(session):
     """Start the example solves of tests/e2e/test_examples.py beside the session.
 
     The session runs its tests on one core; the end-to-end solves of the
     examples (subprocesses, each compiling its own kernels) run on the other
-    meanwhile, one at a time, and each example's test checks the run it made.
+    meanwhile, one at a time, and each example's test, at the end of the
+    session, checks the run it made.
     """
     if session.config.option.collectonly or not session.items:
         return

@@ -13,8 +13,8 @@ The solves are the slow part (each example compiles its own kernels), and
 the test process itself uses one core: tests/conftest.py starts the solves
 of the examples selected in the session as soon as collection ends, one at
 a time and at a lower priority, in a thread beside the session; each test
-here then checks its example's run.  A test that comes before the thread
-reached its example runs the solve itself.
+here, moved to the end of the session, checks its example's run.  A test
+that comes before the thread reached its example runs the solve itself.
 """
 
 import csv

@@ -71,6 +71,10 @@ def test_a_table_of_another_format_is_refused():
 @pytest.mark.parametrize("path", PROBLEMS, ids=[p.stem for p in PROBLEMS])
 def test_row_is_what_the_example_gives(path, tmp_path, tmp_path_factory):
     summary = tmp_path_factory.getbasetemp() / "examples" / path.stem / "summary.json"
+    examples = sys.modules.get("test_examples")  # tests/e2e/test_examples.py, if collected
+    background = getattr(examples, "BACKGROUND", None)
+    if background is not None and background.covers(path):
+        background.result(path)  # its solve, made beside the session (see tests/conftest.py)
     if summary.is_file():  # written by tests/e2e/test_examples.py in this session
         outcome = table.outcome_of(path.stem, json.loads(summary.read_text()))
     else:
