@@ -7,20 +7,33 @@ L-BFGS from the same zero start ends lower, one where CasADi + Ipopt on the
 same discrete problem (``bench/casadi_ref.py``) finds J = 436.500247 and both
 single-shooting methods along that path stop at 1061.06.  The default
 (``auto``) must reach the lower J.
+
+The point weights are compiled into the kernels, the parameters are not:
+each variant's weight Q enters as a parameter s = sqrt(Q / Q_file) scaling
+the point constraint's f under the file's weight Q_file, which is the same
+J (Q_file (s f)² = Q f²), so the two variants share one compiled model.
 """
+
+import math
+import tomllib
+from pathlib import Path
 
 import pytest
 
-from mpdopt_cli import load_problem, prepare, solve
+from mpdopt_cli import prepare, solve
+from mpdopt_cli.spec import problem_from_dict
 
-ROVER = "problems/rover-upright.toml"
+ROVER = Path(__file__).resolve().parents[2] / "problems" / "rover-upright.toml"
 
 
 def _variant(params: dict, q_switch: float, q_end: float):
-    sets = [f"parameters.{k}={v!r}" for k, v in params.items()]
-    sets += [f"phases[0].point_constraint.Q={q_switch!r}",
-             f"phases[1].point_constraint.Q={q_end!r}"]
-    return prepare(load_problem(ROVER, sets), backend="numba")
+    data = tomllib.loads(ROVER.read_text())
+    data["parameters"].update(params)
+    for phase, name, q in zip(data["phases"], ("s_switch", "s_end"), (q_switch, q_end)):
+        point = phase["point_constraint"]
+        data["parameters"][name] = math.sqrt(q / point["Q"])
+        point["f"] = [f"{name}*({f})" for f in point["f"]]
+    return prepare(problem_from_dict(data, file=str(ROVER)), backend="numba")
 
 
 @pytest.fixture(scope="module")
