@@ -80,11 +80,14 @@ def populated(tmp_path_factory):
 
 
 def test_damaged_entries_are_discarded_and_rebuilt(populated, tmp_path):
-    _, reference = populated
+    filled, reference = populated
     cache = tmp_path / "mpdopt"
-    # filled here rather than copied from the fixture's: the files to damage
-    # are then surely those the next run reads
-    _solve(_env(MPDOPT_CACHE_DIR=str(cache)), tmp_path)
+    # A copy of the fixture's folder, which this module's one clean run filled
+    # from empty: every file in it is one the next run reads (the generated
+    # modules' machine code is kept relative to the folder, so it moves with it).
+    shutil.copytree(filled, cache)
+    out, err = _solve(_env(MPDOPT_CACHE_DIR=str(cache)), tmp_path)
+    assert out["J"] == reference["J"] and not out["cold"] and not _notices(err)
     index = sorted(cache.glob("**/*.nbi"))
     data = sorted(cache.glob("**/*.nbc"))
     documents = sorted(cache.glob("model_*.json"))
