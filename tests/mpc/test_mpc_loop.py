@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mpdopt_cli import api
+from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.mpc import run_mpc, write_mpc_results
 from mpdopt_cli.mpc import controller as controller_module
 from mpdopt_cli.mpc.plant import Plant
@@ -40,10 +41,12 @@ def test_bellman_shrinking_rk4_reproduces_the_open_loop_optimum(tmp_path):
     assert err <= 1e-6, err
 
 
-@pytest.mark.parametrize("kind", ["two-phase", "smoothed"])
+@pytest.mark.parametrize("kind", ["two-phase", "smoothed", "ddp"])
 def test_bellman_on_two_phases_and_with_smoothing(kind):
     text = lq_text(RK4_PLANT.replace("0.4", "0.2"), phases=2 if kind == "two-phase" else 1,
                    smoothing=kind == "smoothed")
+    if kind == "ddp":  # the restarted stagewise kernels (x0, t0, steps at run time)
+        text = text.replace('method = "lbfgs"', 'method = "ddp"')
     problem = load_problem(_tmp_file(text))
     prep = api.prepare(problem)
     reference = api.solve(prep)
@@ -180,3 +183,56 @@ def test_receding_tracks_a_reference_in_absolute_time():
     # the first plan covers 1 s only: replayed (its last control held) it drifts away
     replay = loop.open_loop
     assert np.abs(replay.x[-1, 0] - np.sin(2 * replay.t[-1])) > 5 * miss
+
+
+def test_feedback_gains_correct_between_samples():
+    # Two steps per sample: without feedback the second step's control is the
+    # plan's, with it u = u_plan + K (x - x_plan) from ddp's last backward pass.
+    out = {}
+    for feedback in ("false", "true"):
+        text = lq_text(f'[mpc]\nsample_time = 0.4\nmax_iter = 5\nfeedback = {feedback}\n'
+                       + MISMATCH[MISMATCH.index("[mpc.plant]"):]).replace(
+                           'method = "lbfgs"', 'method = "ddp"')
+        loop = run_mpc(load_problem(_tmp_file(text)))
+        assert loop.status == 0 and loop.method == "ddp", loop.message
+        out[feedback] = loop
+    # measured: |f| 0.135 with the gains, 0.332 without; J 1.78 and 6.46
+    assert out["true"].final_residuals[0]["closed_loop"] < \
+        0.6 * out["false"].final_residuals[0]["closed_loop"]
+    assert out["true"].closed_loop_cost < 0.5 * out["false"].closed_loop_cost
+    # the first control of every sample is the plan's own (x = x_plan there)
+    np.testing.assert_allclose(out["true"].u[0], out["false"].u[0], rtol=1e-12)
+
+
+def test_feedback_needs_the_ddp_method():
+    text = lq_text('[mpc]\nsample_time = 0.4\nfeedback = true\n')
+    with pytest.raises(ProblemError, match="mpc.feedback"):
+        run_mpc(load_problem(_tmp_file(text)))
+
+
+def test_nothing_is_compiled_inside_the_loop(monkeypatch):
+    # Once the controller exists, a code generation, a model compile or a new
+    # set of ddp kernels inside the loop fails the test.
+    from mpdopt_cli.backends import numba_backend, numba_stagewise
+    from mpdopt_cli.mpc import loop as loop_module
+    from mpdopt_cli.symbolic import compile as compile_module
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("compiled inside the loop")
+
+    class Trapped(controller_module.Controller):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            for module, name in ((compile_module, "compile_source"),
+                                 (compile_module, "compile_model"),
+                                 (controller_module.api, "compile_model"),
+                                 (numba_backend, "load_module"),
+                                 (numba_stagewise, "load_module"),
+                                 (numba_stagewise.Stagewise, "__init__")):
+                monkeypatch.setattr(module, name, forbidden)
+
+    monkeypatch.setattr(loop_module, "Controller", Trapped)
+    text = lq_text(RK4_PLANT.replace("0.4", "0.2"), phases=2).replace(
+        'method = "lbfgs"', 'method = "ddp"')
+    loop = run_mpc(load_problem(_tmp_file(text)), replay=False)
+    assert loop.status == 0 and loop.samples == 10, loop.message
