@@ -219,27 +219,38 @@ def draw_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
     def values(key):
         return np.array([np.nan if r.get(key) is None else float(r[key]) for r in records])
 
+    from matplotlib.ticker import MaxNLocator
     ax = axes[0]
+    costs = []
     for key, style in (("closed_loop_cost", _CLOSED), ("open_loop_cost", _OPEN)):
         v = values(key)
+        costs.append(v)
         ax.plot(seeds, v, "o", color=style["color"], label=style["label"])
         if np.isfinite(v).any():
             ax.axhline(np.nanmedian(v), color=style["color"], linewidth=0.8, alpha=0.6)
+    every = np.concatenate(costs)
+    every = every[np.isfinite(every)]
+    if len(every) and every.min() > 0 and every.max() / every.min() > 100:
+        ax.set_yscale("log")  # a replay that misses can cost orders of magnitude more
     ax.set_ylabel("J")
     ax.set_xlabel("seed")
+    ax.legend(fontsize=8)
     if len(res_keys):
         ax = axes[1]
-        for j, key in enumerate(res_keys):
-            v = values(key)
-            closed = key.endswith("_closed_loop")
-            ax.plot(seeds, v, "o" if closed else "x", color=f"C{j}",
-                    label=plain_label(key.removeprefix("residual_")))
+        phases = sorted({k.removeprefix("residual_").rsplit("_", 2)[0] for k in res_keys})
+        for j, phase in enumerate(phases):
+            for which, style in (("closed_loop", _CLOSED), ("open_loop", _OPEN)):
+                v = values(f"residual_{phase}_{which}")
+                ax.plot(seeds, v, "osD^v"[j % 5], color=style["color"],
+                        label=plain_label(f"{phase}: {style['label']}"))
         ax.set_yscale("log")
         ax.set_ylabel("final |f|")
         ax.set_xlabel("seed")
         ax.legend(fontsize=8)
-    fig.suptitle(plain_label(f"spread over {len(records)} runs", 90))
-    axes[0].legend(fontsize=8)
+    for ax in axes:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.suptitle(plain_label(f"spread over {len(records)} runs (seeds {min(seeds)} to "
+                             f"{max(seeds)})", 90))
     return save_figure(fig, path)
 
 

@@ -236,3 +236,13 @@ def test_nothing_is_compiled_inside_the_loop(monkeypatch):
         'method = "lbfgs"', 'method = "ddp"')
     loop = run_mpc(load_problem(_tmp_file(text)), replay=False)
     assert loop.status == 0 and loop.samples == 10, loop.message
+
+
+def test_set_changes_the_plant_and_derived_parameters_follow():
+    text = lq_text(RK4_PLANT).replace("mass = 1.0", 'mass = 1.0\nweight = "9.81*mass"')
+    problem = load_problem(_tmp_file(text), ["mpc.plant.parameters.mass=1.25"])
+    plant = Plant(api.prepare(problem), problem)
+    assert plant.parameters == {"mass": 1.25, "weight": pytest.approx(9.81 * 1.25)}
+    assert problem.mpc.plant.parameters == {"mass": 1.25}
+    # the model keeps the file's values
+    np.testing.assert_array_equal(plant.p_model[:2], [1.0, 9.81])
