@@ -10,6 +10,7 @@ the outer loop; :func:`report` lays the outcome out for the results.
 from __future__ import annotations
 
 import numpy as np
+import sympy as sp
 
 from ..errors import ProblemError
 from .augmented import PENALTY_CAP, PENALTY_FACTOR, STALL_RAISES, Measure, Outcome, initial_state, measure
@@ -49,6 +50,20 @@ class HardConstraints:
         self.tol = float(problem.solver.constraint_tol)
         self.constraints = lower_constraints(problem, model)
         self.nodes = NodeConstraints(self.constraints, model, list(layout.steps))
+        symbols = set(model.x) | set(model.u) | {model.t}
+        p_values = dict(zip(model.p, layout.p))
+        for c in self.constraints:
+            if c.expr.free_symbols & symbols:
+                continue
+            # g is a constant: no decision changes it anywhere
+            value = complex(sp.N(c.expr.xreplace(p_values), 17))
+            g = value.real if value.imag == 0 else float("nan")
+            v = float(c.violation(np.array([g]))[0]) if np.isfinite(g) else np.inf
+            if not v <= self.tol:
+                raise ProblemError(
+                    f"the constraint '{c.name}' is the constant {g:.6g}, outside its bounds "
+                    f"[{c.lower:g}, {c.upper:g}], and no decision can change it",
+                    file=problem.source, path=c.path)
         t0 = float(getattr(layout.backend, "t0", 0.0))
         x0 = getattr(layout.backend, "x0", model.x0)
         for c, g in self.nodes.start_violations(x0, layout.p, t0):

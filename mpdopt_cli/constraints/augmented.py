@@ -215,6 +215,9 @@ def solve(layout, nodes: NodeConstraints, w0: np.ndarray, run: dict, inner, *,
             opt, used = inner(w, {**run, "gtol": omega, "max_iter": max(budget, 0)}, each,
                               outer == 1)
             nit += int(used)
+            if opt.status == 1 and nit > used:  # the limit is on all outer iterations together
+                opt.message = opt.message.replace(f"in {budget} iterations",
+                                                  f"in {int(run['max_iter'])} iterations")
             w = opt.x
             final = measure(layout, nodes, w)
             worst = float(np.max(final.violation, initial=0.0))

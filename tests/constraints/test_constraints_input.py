@@ -64,6 +64,7 @@ CASES = [
     ("x = [-inf, 0.5]", "x = [1.0, 0.5]", "lower <= upper", "state_bounds.x"),
     ("hard = true", "hard = 1", "", "phases[0].point_constraint.hard"),
     ("[solver]", "[solver]\nconstraint_tol = 0", "", "solver.constraint_tol"),
+    ('expr = "v + 0.1*u"', 'expr = "3"', "the constant 3", "phases[0].path_constraints[0]"),
 ]
 
 
@@ -121,7 +122,10 @@ def test_infeasible_problem_exits_1_naming_the_constraint(tmp_path):
     assert summary["converged"] is False
     message = summary["message"]
     # the worst constraint, its phase, the time and the violation
-    assert "'state_bounds.x'" in message or "'go.point1'" in message, message
+    worst = max(summary["constraints"], key=lambda e: e["max_violation"])
+    assert f"'{worst['name']}'" in message, message
+    assert f"violated by {worst['max_violation']:.3g}" in message
+    assert summary["constraint_violation"] == worst["max_violation"] > 1e-3
     assert "phase 'go'" in message and "at t = " in message and "violated by" in message
     assert "infeasible" in message
     assert (out / "trajectory.csv").exists()
