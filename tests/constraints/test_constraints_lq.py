@@ -74,3 +74,14 @@ def test_restarted_layout_gets_the_constraints_on_its_grid():
     U_star, _ = ref.kkt_terminal([1.0, 0.0])
     assert np.max(np.abs(result.u[:-1, 0] - U_star)) < 1e-8
     assert prep.layout.node_terms is not None and original.node_terms is not None
+
+
+def test_without_hard_constraints_nothing_changes():
+    """hard = false (the default) keeps the penalty ½fᵀQf in J and no node terms."""
+    data = double_integrator("lbfgs")
+    data["phases"][0]["point_constraint"]["hard"] = False
+    prep = api.prepare(problem_from_dict(data))
+    assert prep.hard is None and prep.layout.node_terms is None
+    result = api.solve(prep, max_iter=3)
+    assert result.constraints is None and result.constraint_violation is None
+    assert result.outer_iterations == 0 and result.phases[0].point_cost > 0
