@@ -233,7 +233,7 @@ def test_end_table_without_constraints_is_unchanged():
 
 
 CORE = importlib.util.find_spec("mpdopt_cli.constraints") is not None
-EXAMPLES = ["double-integrator-state-bound.toml", "cartpole-track-limit.toml",
+EXAMPLES = ["bryson-denham.toml", "cartpole-track-limit.toml",
             "rover-lift-exact.toml"]
 
 
