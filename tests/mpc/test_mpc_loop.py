@@ -5,13 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from typer.testing import CliRunner
+
 from mpdopt_cli import api
+from mpdopt_cli.cli import app
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.mpc import run_mpc, write_mpc_results
 from mpdopt_cli.mpc import controller as controller_module
 from mpdopt_cli.mpc.plant import Plant
 from mpdopt_cli.spec import load_problem
-from mpc_problems import lq_text, read_csv, run_mpdopt, write
+from mpc_problems import lq_text, read_csv, write
 
 RK4_PLANT = '[mpc]\nsample_time = 0.4\n[mpc.plant]\nintegrator = "rk4"\n'
 
@@ -28,7 +31,9 @@ def test_bellman_shrinking_rk4_reproduces_the_open_loop_optimum(tmp_path):
     path = write(tmp_path, lq_text(RK4_PLANT))
     # `mpdopt solve`'s own calls (in this process: one command start saved)
     api.write_results(api.solve(load_problem(path)), tmp_path / "solve", figures=False)
-    run_mpdopt("mpc", path, "--out", tmp_path / "mpc", "-q", cwd=tmp_path)
+    # the command itself, in this process (its start-up is not what is tested here)
+    done = CliRunner().invoke(app, ["mpc", str(path), "--out", str(tmp_path / "mpc"), "-q"])
+    assert done.exit_code == 0, done.output
     h_s, rows_s = read_csv(tmp_path / "solve" / "trajectory.csv")
     h_m, rows_m = read_csv(tmp_path / "mpc" / "closed_loop.csv")
     assert h_m[:4] == ["t", "phase", "x", "v"]
