@@ -12,8 +12,9 @@ first iteration, in its order, and where ``check`` does the same:
 3. the symbolic model and its derivatives (:func:`~mpdopt_cli.symbolic.build_model`,
    :func:`~mpdopt_cli.symbolic.compile_model`: parsing, parameter values, the
    mass matrix, the compile-cost limit, code generation);
-4. the decision layout (:class:`~mpdopt_cli.backends.layout.Layout`: durations that
-   cannot sum to the horizon), on the numpy reference, which compiles nothing;
+4. the decision layout (:class:`~mpdopt_cli.backends.layout.Layout`) on the numpy
+   reference, which compiles nothing, and the hard constraints
+   (:class:`~mpdopt_cli.constraints.HardConstraints`);
 5. the animation table (:func:`~mpdopt_cli.report.animation.plan_animation`);
 6. whether the file's method applies (``method = "ddp"``, see :func:`_ddp_refusal`).
 
@@ -33,6 +34,7 @@ import sympy as sp
 from rich import box
 from rich.table import Table
 
+from .. import constraints
 from ..backends.layout import Layout
 from ..backends.numpy_backend import NumpyBackend
 from ..console import err, error_boundary, out, plain
@@ -57,6 +59,8 @@ def _ddp_refusal(layout) -> str | None:
         return "it works on the model's inputs, and bounded smoothed controls are node values"
     if layout.m == 0:
         return "the problem has no controls"
+    if getattr(layout, "node_terms", None) is not None:
+        return "hard constraints: not yet in the stagewise Newton method"
     return None
 
 
@@ -90,10 +94,15 @@ def validate(file: Path, overrides: list[str]):
         # The report modules load matplotlib: imported only where needed.
         from ..report.folder import check_results_folder
         check_results_folder(problem.output.dir, file=problem.source, key="output.dir")
-    compiled = compile_model(build_model(problem))
+    # As api.Prepared builds them (a test holds the two equal), on the numpy
+    # reference: that module loads numba and scipy's optimisers.
+    hard = constraints.has_hard_constraints(problem)
+    compiled = compile_model(build_model(constraints.soft_problem(problem) if hard else problem))
     sym = compiled.symbolic
     bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
     layout = Layout(NumpyBackend(compiled), node_controls=sym.smoothing and bounded)
+    if hard:  # the constraints' own checks; sets layout.node_terms
+        constraints.HardConstraints(problem, sym, layout)
     if not isinstance(problem.output.animation, bool):
         from ..report.animation import plan_animation
         plan_animation(problem.output.animation, list(problem.states), sym.parameters,

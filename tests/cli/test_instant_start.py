@@ -140,6 +140,11 @@ AFTER_LOADING = {
                      "points = { tip = [\"sin(theta)\", \"cos(theta)\"] }\n"
                      "segments = [[\"tip\", \"base\"]]\n[solver]"), "unknown point"),
     "ddp without controls": (NO_CONTROLS, 'method "ddp" does not apply'),
+    "initial state outside a state bound": (GOOD + "[state_bounds]\ntheta = [0.5, inf]\n",
+                                            "by the initial state"),
+    "ddp with hard constraints": (
+        GOOD.replace("[solver]", '[solver]\nmethod = "ddp"')
+        + "[state_bounds]\ntheta = [-5.0, 5.0]\n", "hard constraints"),
 }
 
 
