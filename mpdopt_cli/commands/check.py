@@ -16,7 +16,8 @@ first iteration, in its order, and where ``check`` does the same:
    reference, which compiles nothing, and the hard constraints
    (:class:`~mpdopt_cli.constraints.HardConstraints`);
 5. the animation table (:func:`~mpdopt_cli.report.animation.plan_animation`);
-6. whether the file's method applies (``method = "ddp"``, see :func:`_ddp_refusal`).
+6. whether the file's method applies (``method = "ddp"`` asked by name:
+   :func:`mpdopt_cli.optimize.ddp.applicable`, the test a solve makes).
 
 The backend name and every ``[solver]`` value are checked by the file's
 schema in step 1.  Not checked: the default folder ``results/<name>`` that a
@@ -49,21 +50,6 @@ def _ops(expr) -> int:
     return int(sp.count_ops(as_expr(expr)))
 
 
-def _ddp_refusal(layout) -> str | None:
-    """Why method "ddp" cannot run on ``layout``, or None when it can.
-
-    The test of :func:`mpdopt_cli.optimize.ddp.applicable` (a test holds the
-    two equal): that module loads numba, which ``check`` does not need.
-    """
-    if layout.node_controls:
-        return "it works on the model's inputs, and bounded smoothed controls are node values"
-    if layout.m == 0:
-        return "the problem has no controls"
-    if getattr(layout, "node_terms", None) is not None:
-        return "hard constraints: not yet in the stagewise Newton method"
-    return None
-
-
 def _backend_name(requested: str) -> str:
     """The backend a solve would use (``"auto"``: numba where it is installed)."""
     if requested != "auto":
@@ -81,8 +67,6 @@ def validate(file: Path, overrides: list[str]):
     compiled : CompiledModel
     layout : Layout
         Over the numpy reference backend.
-    method : str
-        The method a solve would run ("auto" resolved).
 
     Raises
     ------
@@ -95,7 +79,7 @@ def validate(file: Path, overrides: list[str]):
         from ..report.folder import check_results_folder
         check_results_folder(problem.output.dir, file=problem.source, key="output.dir")
     # As api.Prepared builds them (a test holds the two equal), on the numpy
-    # reference: that module loads numba and scipy's optimisers.
+    # reference: the api module loads numba and scipy's optimisers.
     hard = constraints.has_hard_constraints(problem)
     compiled = compile_model(build_model(constraints.soft_problem(problem) if hard else problem))
     sym = compiled.symbolic
@@ -107,20 +91,21 @@ def validate(file: Path, overrides: list[str]):
         from ..report.animation import plan_animation
         plan_animation(problem.output.animation, list(problem.states), sym.parameters,
                        file=problem.source)
-    why = _ddp_refusal(layout)
-    method = problem.solver.method
-    if method == "ddp" and why is not None:
-        raise ProblemError(f'method "ddp" does not apply: {why}; use "lbfgs"',
-                           path="solver.method")
-    if method == "auto":
-        method = "ddp" if why is None else "lbfgs"
-    return problem, compiled, layout, method
+    if problem.solver.method == "ddp":
+        # Asked by name, ddp must apply ("auto" falls back on lbfgs).  Its
+        # module loads numba (it compiles nothing here): only for such files.
+        from ..optimize.ddp import applicable
+        why = applicable(layout)
+        if why is not None:
+            raise ProblemError(f'method "ddp" does not apply: {why}; use "lbfgs"',
+                               path="solver.method")
+    return problem, compiled, layout
 
 
 def check_command(file: Path, overrides: list[str]) -> None:
     with error_boundary():
         start = time.perf_counter()
-        problem, compiled, _, method = validate(file, overrides)
+        problem, compiled, _ = validate(file, overrides)
         seconds = time.perf_counter() - start
         sym = compiled.symbolic
         # Everything below names what the file declares: printed as plain
@@ -128,8 +113,8 @@ def check_command(file: Path, overrides: list[str]) -> None:
         def say(text: str) -> None:
             out.print(plain(text))
 
-        say(f"{problem.name}: valid, compiled in {seconds:.2f} s (a solve runs {method} "
-            f"on the {_backend_name(problem.solver.backend)} backend)")
+        say(f"{problem.name}: valid, compiled in {seconds:.2f} s (method "
+            f"{problem.solver.method}, {_backend_name(problem.solver.backend)} backend)")
         say(f"states   ({len(sym.state_names)}): {', '.join(sym.state_names)}")
         say(f"controls ({len(sym.control_names)}): {', '.join(sym.control_names) or '-'}"
             + ("  [smoothing on: optimised inputs are the rates "

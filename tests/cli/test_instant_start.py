@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from mpdopt_cli.commands.check import _ddp_refusal, validate
+from mpdopt_cli.commands.check import validate
 from mpdopt_cli.commands.solve import run_solve
 from mpdopt_cli.errors import ProblemError
 
@@ -72,7 +72,7 @@ def test_commands_that_never_solve_import_no_numba_or_matplotlib(tmp_path, args)
 def test_check_compiles_nothing_with_numba(tmp_path):
     code, modules, err = imported_by(tmp_path, "check", str(LQ))
     assert code in (0, None), err
-    assert "lq-double-integrator: valid" in err and "a solve runs ddp" in err
+    assert "lq-double-integrator: valid" in err and "method auto" in err
     assert heavy(modules) == []
     # The model's generated source is cached (the symbolic compile ran); no
     # numba module or machine code was written.
@@ -142,9 +142,6 @@ AFTER_LOADING = {
     "ddp without controls": (NO_CONTROLS, 'method "ddp" does not apply'),
     "initial state outside a state bound": (GOOD + "[state_bounds]\ntheta = [0.5, inf]\n",
                                             "by the initial state"),
-    "ddp with hard constraints": (
-        GOOD.replace("[solver]", '[solver]\nmethod = "ddp"')
-        + "[state_bounds]\ntheta = [-5.0, 5.0]\n", "hard constraints"),
 }
 
 
@@ -171,19 +168,19 @@ def test_check_command_exits_2_where_ddp_does_not_apply(tmp_path):
     code, modules, err = imported_by(tmp_path, "check", str(path))
     assert code == 2, err
     assert 'method "ddp" does not apply' in err and "solver.method" in err
-    assert "Traceback" not in err and heavy(modules) == []
+    # ddp's module (numba) is loaded to ask it, but nothing is compiled
+    assert "Traceback" not in err and "matplotlib" not in modules
+    assert not (tmp_path / "cache" / "numba").exists()
 
 
-@pytest.mark.parametrize("smoothing,bounded,controls", [
-    (False, False, True), (True, False, True), (True, True, True), (False, True, True),
-    (False, False, False)])
-def test_check_decides_ddp_and_node_controls_as_a_solve_does(tmp_path, smoothing, bounded,
-                                                             controls):
+@pytest.mark.parametrize("smoothing,bounded,controls,hard", [
+    (False, False, True, False), (True, False, True, False), (True, True, True, False),
+    (False, True, True, False), (False, False, False, False), (False, False, True, True)])
+def test_check_builds_the_layout_a_solve_builds(tmp_path, smoothing, bounded, controls, hard):
     import yaml
 
     from helpers import problem_dict
     from mpdopt_cli.api import Prepared
-    from mpdopt_cli.optimize import ddp
     from mpdopt_cli.spec import problem_from_dict
 
     data = problem_dict(1, smoothing=smoothing, bounded=bounded,
@@ -194,13 +191,16 @@ def test_check_decides_ddp_and_node_controls_as_a_solve_does(tmp_path, smoothing
         ph["dynamics"]["w"] = "-a*sin(th) - c*w"
         ph["cost"] = {"running": "th**2"}
         ph["point_constraint"]["f"] = ["th - 0.5", "w + t"]
+    if hard:
+        data["state_bounds"] = {"th": [-5.0, 5.0]}
     path = tmp_path / "p.yaml"
     path.write_text(yaml.safe_dump(data))
     prep = Prepared(problem_from_dict(data), backend="numpy")
-    _, _, layout, method = validate(path, [])
+    _, compiled, layout = validate(path, [])
+    assert compiled.key == prep.compiled.key  # the same model (soft part with constraints)
     assert layout.node_controls == prep.layout.node_controls
-    assert _ddp_refusal(layout) == ddp.applicable(prep.layout)
-    assert method == prep.method
+    assert layout.size == prep.layout.size
+    assert (layout.node_terms is None) == (prep.layout.node_terms is None) == (not hard)
 
 
 # --- Ctrl-C while a command's module loads ------------------------------------------
