@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from mpdopt_cli.cli import app
 
-COMMANDS = ["", "solve", "check", "plot", "schema", "batch"]
+COMMANDS = ["", "solve", "check", "plot", "schema", "batch", "mpc"]
 
 
 def _help(command: str) -> str:
