@@ -104,10 +104,17 @@ def test_min_time_control_is_bang_bang_within_bounds(min_time):
 
 
 def test_min_time_command_writes_the_optimised_durations(tmp_path):
-    out = tmp_path / "res"
-    proc = subprocess.run([str(MPDOPT), "solve", str(MIN_TIME), "--out", str(out), "--quiet"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "COLUMNS": "100"})
+    examples = sys.modules.get("test_examples")  # tests/e2e/test_examples.py, if collected
+    background = getattr(examples, "BACKGROUND", None)
+    if background is not None and background.covers(MIN_TIME):
+        # the same command is the example's end-to-end run of this session,
+        # made beside the tests (see tests/conftest.py): its folder is read
+        proc, out = background.result(MIN_TIME), background.folder(MIN_TIME)
+    else:
+        out = tmp_path / "res"
+        proc = subprocess.run([str(MPDOPT), "solve", str(MIN_TIME), "--out", str(out),
+                               "--quiet"], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=300, env={**os.environ, "COLUMNS": "100"})
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["converged"] is True

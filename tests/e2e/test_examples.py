@@ -6,21 +6,21 @@ solved it: the states must match the CSV and the cost summary.json's J, to
 1e-9 relative (both are the same RK4 in float64; the CSV holds 17 digits).
 
 The results folders are kept under the session's base temporary folder,
-``examples/<stem>``, where tests/problems/test_problems_table.py reads the
-same summary.json instead of solving every example a second time.
+``examples/<stem>``, where tests/problems/test_problems_table.py (and
+tests/test_bounds.py for the minimum-time example) read the same results
+instead of solving an example a second time.
 
 The solves are the slow part (each example compiles its own kernels), and
 the test process itself uses one core: tests/conftest.py starts the solves
 of the examples selected in the session as soon as collection ends, one at
-a time and at a lower priority, in a thread beside the session; each test
-here, moved to the end of the session, checks its example's run.  A test
-that comes before the thread reached its example runs the solve itself.
+a time, in a thread beside the session; each test here, moved to the end of
+the session, checks its example's run.  A test that comes before the thread
+reached its example runs the solve itself.
 """
 
 import csv
 import json
 import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -62,6 +62,10 @@ class BackgroundSolves:
         self._done: dict[str, subprocess.CompletedProcess | BaseException] = {}
         self._finished = {p.stem: threading.Event() for p in paths}
         self._paths = list(paths)
+        # The session's environment as collection left it: a test may change
+        # os.environ for a while (a cache folder of its own), which no solve
+        # started meanwhile may take.
+        self._env = {**os.environ, "COLUMNS": "100"}
         self._stop = False
         self._proc: subprocess.Popen | None = None
         self._thread = threading.Thread(target=self._work, name="example-solves",
@@ -72,6 +76,10 @@ class BackgroundSolves:
 
     def covers(self, path: Path) -> bool:
         return path.stem in self._state
+
+    def folder(self, path: Path) -> Path:
+        """The results folder of the example's run."""
+        return self._base / path.stem
 
     def stop(self) -> None:
         """No further solves; the one under way is ended (the session is over)."""
@@ -92,19 +100,17 @@ class BackgroundSolves:
         out = self._base / path.stem
         try:
             args = [str(MPDOPT), "solve", str(path), "--out", str(out), "--quiet"]
-            env = {**os.environ, "COLUMNS": "100"}
             cwd = self._base.parent / "example-runs" / path.stem
             cwd.mkdir(parents=True, exist_ok=True)
             out.parent.mkdir(parents=True, exist_ok=True)
-            nice = shutil.which("nice")
-            if background and nice:  # below the session: tests that time a command keep a core
-                args = [nice, "-n", "5", *args]
-            proc = subprocess.Popen(args, cwd=cwd, env=env, stdout=subprocess.PIPE,
+            proc = subprocess.Popen(args, cwd=cwd, env=self._env, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
             with self._lock:
                 self._proc = proc if background else self._proc
             try:
-                stdout, stderr = proc.communicate(timeout=600)
+                # longer than a foreground run's limit: on a machine shared
+                # with other work the thread's solves get less of a core
+                stdout, stderr = proc.communicate(timeout=1800 if background else 600)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 stdout, stderr = proc.communicate()
