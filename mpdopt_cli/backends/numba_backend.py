@@ -10,6 +10,10 @@ of the same model loads machine code instead of compiling.
 
 The kernels do, step by step, exactly what :mod:`.numpy_backend` does (see
 its docstring for the equations); tests hold the two to 1e-12.
+
+A phase with a reset starts at ``reset_{i}`` of the previous phase's end
+state at the switch time; the adjoint passes the switch through R_xᵀ and
+adds R_tᵀλ to the adjoint of the phase's start.
 """
 
 from __future__ import annotations
@@ -217,12 +221,21 @@ def _sweep_source(model) -> str:
              "def sweep(x0, U, p, T, ts, offs, tw, grad, X, S, K, Ls, res, gU, out):",
              f"    n = {model.n}", f"    m = {model.m}", "    dt = X.dtype",
              "    zero = 0.0 * T[0]", "    J = tw * zero"]
+    resets = [i for i in range(1, P) if model.phases[i].reset is not None]
     for i in range(P):
         prev = "x0" if i == 0 else f"X[offs[{i}] + {i - 1}]"
         lines += [
             f"    t0_{i} = ts + zero" if i == 0 else f"    t0_{i} = te_{i - 1}",
             f"    a, b = offs[{i}], offs[{i + 1}]",
             f"    h_{i} = T[{i}] / (b - a)",
+        ]
+        if i in resets:
+            # x_start = R(x⁻, t_s), with R_x and R_t kept for the adjoint.
+            lines += [f"    R_{i} = np.empty(n, dt)", f"    Rx_{i} = np.empty((n, n), dt)",
+                      f"    Rt_{i} = np.empty(n, dt)",
+                      f"    reset_{i}({prev}, U[a], p, t0_{i}, R_{i}, Rx_{i}, Rt_{i})"]
+            prev = f"R_{i}"
+        lines += [
             "    if grad:",
             f"        q = forward_{i}({prev}, U[a:b], p, t0_{i}, h_{i}, X[a + {i}:b + {i + 1}], "
             f"S[a:b], K[a:b], Ls[a:b])",
@@ -250,8 +263,17 @@ def _sweep_source(model) -> str:
             "    for j in range(m):",
             "        gU[b - 1, j] += Phu[j]",
             f"    out[{2 * P + i}] = hb / (b - a) + eb + after + tw",
-            "    after += sb + eb",
         ]
+        if i in resets:
+            lines += ["    for j in range(n):",
+                      f"        sb += Rt_{i}[j] * lam[j]",
+                      "    for j in range(n):",
+                      "        Phx[j] = 0.0 * lam[0]",
+                      "        for r in range(n):",
+                      f"            Phx[j] += Rx_{i}[r, j] * lam[r]",
+                      "    for j in range(n):",
+                      "        lam[j] = Phx[j]"]
+        lines += ["    after += sb + eb"]
     lines.append("    return J")
     return "\n".join(lines) + "\n"
 
@@ -494,10 +516,15 @@ class NumbaBackend(Backend):
         t_start = [self.t0 + zero]
         J = tw * zero
         x = self.x0.astype(dtype)
+        jumps = {}
         for i in range(P):
             a, b = int(offs[i]), int(offs[i + 1])
             h = T[i] / (b - a)
             Xi = X[a + i:b + i + 1]
+            if i and model.phases[i].reset is not None:
+                R, Rx, Rt = np.empty(n, dtype), np.empty((n, n), dtype), np.empty(n, dtype)
+                getattr(mod, f"reset_{i}")(x, U[a], p, t_start[i], R, Rx, Rt)
+                x, jumps[i] = R, (Rx, Rt)
             q = getattr(mod, f"forward_{i}")(x, U[a:b], p, t_start[i], h, Xi, S[a:b], K[a:b],
                                              Ls[a:b])
             te = t_start[i] + T[i]
@@ -532,5 +559,9 @@ class NumbaBackend(Backend):
             gU[a:b] += du[i]
             hb, sb = hb + hs[i], sb + ss[i]
             out[2 * P + i] = hb / (b - a) + eb + after + tw
+            if i in jumps:
+                Rx, Rt = jumps[i]
+                sb = sb + Rt @ lam
+                lam = Rx.T @ lam
             after += sb + eb
         return J, terms.cost

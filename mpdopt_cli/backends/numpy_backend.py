@@ -18,6 +18,11 @@ step h and of the phase's start time are accumulated alongside, which is
 what makes dJ/dT_i exact.  At each phase end λ jumps by ∇_x Φ_i (the source
 paper's eq. 17).
 
+A phase with a reset (section 7) starts at x_start = R(x⁻, t_s) of the previous
+phase's end state x⁻ at the switch time t_s (that phase's end): the adjoint
+passes the switch as λ⁻ = R_xᵀ λ⁺ and adds R_tᵀ λ⁺ to the adjoint of the
+phase's start time, which every earlier duration moves.
+
 Node terms (:class:`~mpdopt_cli.backends.base.NodeTerms`) are evaluated by
 their hook between the two sweeps, on every trajectory's node states, and
 their seeds enter the adjoint at every node: λ_k += ∂c/∂x_k before step
@@ -178,10 +183,14 @@ class NumpyBackend(Backend):
         with np.errstate(all="ignore"):
             for i, ph in enumerate(model.phases):
                 h = T[:, i] / controls[i].shape[1]
+                jump = None
+                if i and ph.reset is not None:
+                    x, Rx, Rt = ph.reset(x, controls[i][:, 0], p, t0)
+                    jump = (Rx, Rt)
                 X, S, K, Ls, q = _phase_forward(ph, x, controls[i], p, t0, h)
                 t_end = t0 + T[:, i]
                 Phi, res = ph.point(X[-1], controls[i][:, -1], p, t_end)
-                tapes.append((X, S, K, Ls, t0, h, t_end))
+                tapes.append((X, S, K, Ls, t0, h, t_end, jump))
                 running.append(q)
                 point.append(Phi)
                 residuals.append(res)
@@ -256,7 +265,7 @@ class NumpyBackend(Backend):
         hbar, sbar, ebar = (np.zeros((B, P), dtype) for _ in range(3))
         for i in range(P - 1, -1, -1):
             ph = model.phases[i]
-            X, S, K, Ls, t0, h, t_end = tapes[i]
+            X, S, K, Ls, t0, h, t_end, jump = tapes[i]
             U = controls[i]
             Phi_x, Phi_u, Phi_t = ph.point_grad(X[-1], U[:, -1], p, t_end)
             lam = lam + Phi_x  # the adjoint's jump at the phase end (eq. 17)
@@ -266,6 +275,11 @@ class NumpyBackend(Backend):
             if seeds is not None:
                 gU = gU + seeds[1][i]
                 hb, sb = hb + seeds[2][:, i], sb + seeds[3][:, i]
+            if jump is not None:
+                # Through the reset x_start = R(x⁻, t_s): t_s is this phase's start.
+                Rx, Rt = jump
+                sb = sb + (Rt * lam).sum(-1)
+                lam = np.einsum("bij,bi->bj", Rx, lam)
             grads[i] = gU
             hbar[:, i], sbar[:, i], ebar[:, i] = hb, sb, Phi_t
         steps = np.array([c.shape[1] for c in controls], float)

@@ -8,7 +8,10 @@ of one phase:
   phase, g = x, at every node, named ``state_bounds.x``;
 * a path constraint gives g = its ``expr`` at every node of its phase;
 * a hard point constraint gives one equality f_j = 0 per entry of f, at the
-  phase's last node only, named ``<phase>.point<j>``.
+  phase's last node only, named ``<phase>.point<j>``;
+* a guard g (section 7) gives the equality g = 0 at the phase's last node
+  (kind "guard", ``<phase>.guard``) and g >= 0 at its nodes k >= 1 (kind
+  "path", ``<phase>.guard_nonneg``): the phase ends where g first reaches 0.
 
 Expressions go through the whitelisted parser
 (:func:`~mpdopt_cli.symbolic.parse.parse_expression`), never ``sympify``.
@@ -32,7 +35,7 @@ from ..symbolic.model import T_SYMBOL, SymbolicModel
 from ..symbolic.parse import parse_expression
 
 #: Kinds of constraint, as ``summary.json`` names them.
-KINDS = ("path", "state_bound", "point")
+KINDS = ("path", "state_bound", "point", "guard")
 
 
 @dataclass
@@ -43,7 +46,7 @@ class Constraint:
     ----------
     name : str
         Its name in reports (unique per phase).
-    kind : {"path", "state_bound", "point"}
+    kind : {"path", "state_bound", "point", "guard"}
     phase : int
         Index of its phase.
     phase_name : str
@@ -60,6 +63,9 @@ class Constraint:
         point constraint's Q_jj), or None for the default.
     state : str or None
         The bounded state's name (kind "state_bound").
+    first_node : int
+        The first node it holds at when not ``last_only`` (1 for a guard's
+        g >= 0: the phase's start is the previous switch, not a crossing).
     """
 
     name: str
@@ -73,6 +79,7 @@ class Constraint:
     last_only: bool = False
     penalty: float | None = None
     state: str | None = None
+    first_node: int = 0
 
     @property
     def equality(self) -> bool:
@@ -93,6 +100,8 @@ def has_hard_constraints(problem: Any) -> bool:
         if phase.path_constraints:
             return True
         if phase.point_constraint is not None and phase.point_constraint.hard:
+            return True
+        if getattr(phase, "guard", None) is not None:
             return True
     return False
 
@@ -184,6 +193,15 @@ def lower_constraints(problem: Any, model: SymbolicModel) -> list[Constraint]:
                     name=f"{pname}.point{j + 1}", kind="point", phase=i, phase_name=pname,
                     expr=expr, lower=0.0, upper=0.0, path=f"{at}.f[{j}]", last_only=True,
                     penalty=q if q > 0 else None))
+        if getattr(phase, "guard", None) is not None:
+            at = f"phases[{i}].guard"
+            expr = parse_expression(phase.guard, names, file=file, path=at)
+            out.append(Constraint(
+                name=f"{pname}.guard", kind="guard", phase=i, phase_name=pname, expr=expr,
+                lower=0.0, upper=0.0, path=at, last_only=True))
+            out.append(Constraint(
+                name=f"{pname}.guard_nonneg", kind="path", phase=i, phase_name=pname,
+                expr=expr, lower=0.0, upper=math.inf, path=at, first_node=1))
     return out
 
 

@@ -85,7 +85,18 @@ def summary_dict(result: Result, *, write_s: float | None = None) -> dict[str, A
         timings.setdefault(key, None)
     data["timings"] = timings
     data.update(constraint_summary(result))
+    _mark_guards(data, result)
     return json_safe(data)
+
+
+def _mark_guards(data: dict[str, Any], result: Result) -> None:
+    """Each phase ended by a guard gains ``"guard": {"value": g at its end}`` (section 7)."""
+    for entry in getattr(result, "constraints", None) or []:
+        if entry.get("kind") != "guard" or not len(entry.get("g", ())):
+            continue
+        for phase in data.get("phases", []):
+            if phase.get("name") == entry.get("phase"):
+                phase["guard"] = {"value": float(np.real(entry["g"][-1]))}
 
 
 def constraint_summary(result: Result) -> dict[str, Any]:

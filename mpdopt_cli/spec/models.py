@@ -216,9 +216,27 @@ class Phase(_Table):
     duration_bounds: tuple[Real, Real] | None = Field(None, description=(
         "[lower, upper] of an optimised duration, seconds; 0 < lower <= upper; "
         "required when optimize_duration = true and ignored otherwise."))
+    guard: Expr | None = Field(None, description=(
+        "State-triggered end: the phase runs while g > 0 and ends when g reaches 0 (an "
+        "expression of states, parameters and t, not of controls); makes the duration a "
+        "decision variable and needs duration_bounds."))
+    reset: dict[str, Expr] | None = Field(None, description=(
+        "x+ = R(x-): this phase's start state from the previous phase's end state, by state "
+        "name (expressions of the previous phase's end states, parameters and t, not of "
+        "controls); states not named are continuous. Not on the first phase."))
 
     @model_validator(mode="after")
     def _one_dynamics_form(self) -> "Phase":
+        if self.guard is not None:
+            # A guard decides when the phase ends: the duration is a decision.
+            if "optimize_duration" in self.model_fields_set and not self.optimize_duration:
+                raise ProblemError("optimize_duration = false contradicts the guard: a "
+                                   "guarded phase's duration is a decision variable",
+                                   path="optimize_duration")
+            if self.duration_bounds is None:
+                raise ProblemError("missing required key: `duration_bounds` is needed "
+                                   "with a guard", path="duration_bounds")
+            self.optimize_duration = True
         if self.dynamics is not None and self.descriptor is not None:
             raise ProblemError("both `dynamics` and `descriptor` are given; "
                                "a phase needs exactly one of them")
@@ -509,6 +527,16 @@ def check_problem(problem: Problem) -> None:
             _check_descriptor(phase.descriptor, n, f"{at}.descriptor")
         as_matrix(phase.cost.Qx, n, path=f"{at}.cost.Qx", what="one per state")
         as_matrix(phase.cost.Qu, m, path=f"{at}.cost.Qu", what="one per control")
+        if phase.reset is not None:
+            if i == 0:
+                raise ProblemError("a reset needs a previous phase: the first phase starts "
+                                   "at [initial]", path=f"{at}.reset")
+            for key in phase.reset:
+                if key in controls:
+                    raise ProblemError(f"'{key}' is a control: a reset sets states only "
+                                       "(with smoothing the control states are continuous)",
+                                       path=f"{at}.reset.{key}")
+            _check_keys(phase.reset, states, f"{at}.reset", "state", None)
     if problem.smoothing is not None:
         sm = problem.smoothing
         _check_keys(sm.initial, controls, "smoothing.initial", "control", None)

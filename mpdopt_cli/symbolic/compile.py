@@ -59,6 +59,10 @@ class CompiledPhase:
     point_grad: Callable
     n_residual: int
     sizes: dict[str, int] = field(default_factory=dict)
+    #: ``reset(x, u, p, t) -> (R, R_x, R_t)`` of a phase that starts with a
+    #: reset (x the previous phase's end state, t the switch time; u unused),
+    #: or None for a continuous start.
+    reset: Callable | None = None
 
 
 @dataclass
@@ -142,6 +146,17 @@ def phase_outputs(model: SymbolicModel, phase: SymbolicPhase) -> dict[str, list[
 FUNCTIONS = ("rhs", "jac", "point", "point_grad")
 
 
+def reset_outputs(model: SymbolicModel, phase: SymbolicPhase) -> list[Output]:
+    """R_i, its Jacobian R_x (n, n) and its time derivative R_t (n,) (symbolic).
+
+    Generated as ``reset_{i}(x, u, p, t)`` for a phase with a reset only; u
+    is in the signature of every generated function and unused here.
+    """
+    R = phase.reset
+    return [Output("R", R), Output("R_x", R.jacobian(sp.Matrix(model.x)), matrix=True),
+            Output("R_t", sp.diff(R, model.t))]
+
+
 def model_key(model: SymbolicModel) -> str:
     """Hash of everything the generated code depends on (not the numbers).
 
@@ -159,15 +174,17 @@ def model_key(model: SymbolicModel) -> str:
     for ph in model.phases:
         parts += [sp.srepr(ph.rhs), sp.srepr(ph.mass), sp.srepr(ph.running),
                   sp.srepr(ph.point), sp.srepr(ph.residual)]
+        if ph.reset is not None:  # (absent from the key of a model without resets)
+            parts.append("reset " + sp.srepr(ph.reset))
     return source_hash(*parts)
 
 
 def phase_bodies(model: SymbolicModel) -> list[int]:
     """For each phase, the index of the first phase with the same expressions.
 
-    Two phases with equal f (or E and N), L, Φ and residual differ only in
-    numbers that are run-time inputs (duration, steps), so one compiled body
-    serves both.
+    Two phases with equal f (or E and N), L, Φ, residual and reset differ
+    only in numbers that are run-time inputs (duration, steps), so one
+    compiled body serves both.
     """
     first: dict[tuple[str, ...], int] = {}
     return [first.setdefault(_phase_signature(ph), i) for i, ph in enumerate(model.phases)]
@@ -175,7 +192,7 @@ def phase_bodies(model: SymbolicModel) -> list[int]:
 
 def _phase_signature(ph: SymbolicPhase) -> tuple[str, ...]:
     return (sp.srepr(ph.rhs), sp.srepr(ph.mass), sp.srepr(ph.running),
-            sp.srepr(ph.point), sp.srepr(ph.residual))
+            sp.srepr(ph.point), sp.srepr(ph.residual), sp.srepr(ph.reset))
 
 
 def compile_cost(model: SymbolicModel, phase: SymbolicPhase) -> tuple[int, str]:
@@ -295,14 +312,17 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
     compiled_funcs: list[dict[str, Callable]] = []
     for i, ph in enumerate(model.phases):
         j = bodies[i]
+        names = FUNCTIONS + (("reset",) if ph.reset is not None else ())
         if j != i:
             if fresh:
                 for dialect in ("numpy", "numba"):
-                    sources[dialect].extend(_aliases(FUNCTIONS, i, j))
-            k += len(FUNCTIONS)
+                    sources[dialect].extend(_aliases(names, i, j))
+            k += len(names)
             funcs = compiled_funcs[j]
         else:
-            outs = phase_outputs(model, ph) if fresh else dict.fromkeys(FUNCTIONS)
+            outs = phase_outputs(model, ph) if fresh else dict.fromkeys(names)
+            if fresh and ph.reset is not None:
+                outs["reset"] = reset_outputs(model, ph)
             funcs = {}
             for fname, olist in outs.items():
                 label = f"{fname}_{i}"
@@ -319,7 +339,7 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
             optimize_duration=ph.optimize_duration, duration_bounds=ph.duration_bounds,
             rhs=funcs["rhs"], jac=funcs["jac"], point=funcs["point"],
             point_grad=funcs["point_grad"], n_residual=len(ph.residual),
-            sizes={"n": n, "m": m}))
+            sizes={"n": n, "m": m}, reset=funcs.get("reset")))
     if fresh:
         write_json(cache_name, sources)
     joined = {k: "\n\n".join(v) for k, v in sources.items()}

@@ -51,6 +51,14 @@ class SymbolicPhase:
         Φ_i(x, u, p, t) evaluated at the phase's last node.
     residual : list of sympy.Expr
         The point constraint's f entries (for reporting |f|), possibly empty.
+    reset : sympy.Matrix, shape (n, 1), or None
+        R_i(x⁻, p, t): the phase's start state from the previous phase's end
+        state x⁻ at the switch time t (the identity on every state the file
+        does not name, the control states with smoothing included), or None
+        for a continuous start.
+    guard : sympy.Expr or None
+        g(x, p, t) whose zero ends the phase (a constraint of the
+        constraints layer, not part of J), or None.
     """
 
     name: str
@@ -63,6 +71,8 @@ class SymbolicPhase:
     residual: list[sp.Expr]
     optimize_duration: bool = False
     duration_bounds: tuple[float, float] | None = None
+    reset: sp.Matrix | None = None
+    guard: sp.Expr | None = None
 
 
 @dataclass
@@ -219,6 +229,16 @@ def _check_mass(mass: sp.Matrix, known: dict[sp.Symbol, float], *, file: str | N
                            file=file, path=path)
 
 
+def _no_controls(expr: sp.Expr, controls: list[sp.Symbol], *, file: str | None, path: str,
+                 what: str) -> None:
+    """Refuse a guard or reset that names a control (section 7: states, parameters, t)."""
+    named = sorted((s.name for s in expr.free_symbols & set(controls)))
+    if named:
+        raise ProblemError(f"{what} is an expression of states, parameters and t, not of "
+                           f"controls; it names the control{'s' if len(named) > 1 else ''} "
+                           f"{', '.join(repr(c) for c in named)}", file=file, path=path)
+
+
 def _build_model(problem: Any) -> SymbolicModel:
     file = getattr(problem, "source", None)
     p_syms, p_values = _parameters(problem, file)
@@ -287,11 +307,27 @@ def _build_model(problem: Any) -> SymbolicModel:
             residual = [parse(e, f"{base}.point_constraint.f[{j}]") for j, e in enumerate(pc.f)]
             Q = as_matrix(pc.Q, len(residual), path=f"{base}.point_constraint.Q", file=file)
             point += PENALTY_SCALE * _quadratic(residual, Q)
+        guard = None
+        if getattr(ph, "guard", None) is not None:
+            guard = parse(ph.guard, f"{base}.guard")
+            _no_controls(guard, us, file=file, path=f"{base}.guard", what="a guard")
+        reset = None
+        if getattr(ph, "reset", None) is not None:
+            # Identity on every state not named (the control states with
+            # smoothing among them): those are continuous across the switch.
+            entries = list(model_x)
+            for j, s_name in enumerate(problem.states):
+                if s_name in ph.reset:
+                    path = f"{base}.reset.{s_name}"
+                    entries[j] = parse(ph.reset[s_name], path)
+                    _no_controls(entries[j], us, file=file, path=path, what="a reset")
+            reset = sp.Matrix(entries)
         phases.append(SymbolicPhase(
             name=pname, duration=float(ph.duration), steps=int(ph.steps),
             rhs=sp.Matrix(f), mass=mass, running=running, point=point, residual=residual,
             optimize_duration=bool(ph.optimize_duration),
-            duration_bounds=tuple(ph.duration_bounds) if ph.duration_bounds else None))
+            duration_bounds=tuple(ph.duration_bounds) if ph.duration_bounds else None,
+            reset=reset, guard=guard))
 
     lower = np.full(m, -np.inf)
     upper = np.full(m, np.inf)
