@@ -64,6 +64,8 @@ def applicable(layout) -> str | None:
         return "it works on the model's inputs, and bounded smoothed controls are node values"
     if layout.m == 0:
         return "the problem has no controls"
+    if any(getattr(ph, "reset", None) is not None for ph in layout.model.phases):
+        return "resets: not yet in the stagewise Newton method"
     if getattr(layout, "node_terms", None) is not None:
         return "hard constraints: not yet in the stagewise Newton method"
     return None
