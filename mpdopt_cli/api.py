@@ -362,10 +362,12 @@ def _second_path(prep: Prepared, method: str, requested: str, init: Any,
     strong enough to keep the constraints' pull (or none, where that is the
     first schedule).  A ddp solve costs a few tens of iterations, far
     less than the L-BFGS solve a switch of method would cost.  Not on a
-    warm start, a given ``continuation``, or an exactly quadratic J (one
-    minimum, reached by one Newton step).
+    warm start, a given ``continuation``, an exactly quadratic J (one
+    minimum, reached by one Newton step), or hard constraints (the outer
+    loop's multipliers belong to the path it followed).
     """
-    if requested != "auto" or method != "ddp" or init is not None or prep.quadratic:
+    if requested != "auto" or method != "ddp" or init is not None or prep.quadratic \
+            or prep.hard is not None:
         return None
     second = list(SECOND_PATH) if list(stages) != SECOND_PATH else []
     return second

@@ -60,18 +60,25 @@ def _horizon_source(model) -> str:
     data = []
     # the real kernel and its complex-step reference, each over all phases backwards
     for name, phase_kernel in (("stage_data", "stage_data"), ("stage_data_real", "stage_real")):
+        # seed (nodes, n): ∂/∂x of node terms of J at every node (rows as X),
+        # entering the adjoint; the unseeded form passes zeros
         data += ['@njit(cache=True, error_model="numpy")',
-                 # ts, the absolute start time, last and optional: callers
-                 # that predate it keep their signature
-                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
+                 f"def {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, seed):",
                  "    lam = np.zeros(X.shape[1])"]
         for i in range(P - 1, -1, -1):
             # the phase index as np.int64: a bare literal would make numba
             # compile the shared kernel once per index
             data += [f"    a, b = offs[{i}], offs[{i + 1}]",
                      f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, ts, lam, "
-                     f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}))"]
-        data += ["    return lam", "", ""]
+                     f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}), "
+                     f"seed[a + {i}:b + {i + 1}])"]
+        data += ["    return lam", "", "",
+                 '@njit(cache=True, error_model="numpy")',
+                 # ts, the absolute start time, last and optional: callers
+                 # that predate it keep their signature
+                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
+                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
+                 "np.zeros(X.shape))", "", ""]
     roll = ['@njit(cache=True, error_model="numpy")',
             "def rollout(x0, ts, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
             f"    n = {model.n}", f"    m = {model.m}", "    ub = np.empty((1, m))",
@@ -232,16 +239,28 @@ class Stagewise:
             self.data(U, X, T, p)
             self.riccati(U, 1.0, -inf, inf)
 
-    def data(self, U, X, T, p):
+    def data(self, U, X, T, p, seed=None):
         """Fill A, B, ∇²H and the duration terms along the nominal (U, X).
+
+        Parameters
+        ----------
+        seed : ndarray, shape (nodes, n), optional
+            ∂/∂x of extra terms of J at every node (rows as ``X``): they enter
+            the adjoint, so dJ/dU and the λᵀ∇²F part of every ∇²H include
+            them (their own second derivatives are the caller's to add).
 
         Returns
         -------
         ndarray, shape (K, m)
             dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
-        self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H,
-                                    self.gu, self.gx, self.t0)
+        if seed is None:
+            self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H,
+                                        self.gu, self.gx, self.t0)
+        else:
+            self.module.stage_data_real_seeded(X, U, p, T, self.offs, self.A, self.B, self.H,
+                                               self.gu, self.gx, self.t0,
+                                               np.ascontiguousarray(seed, float))
         return self.gu
 
     def riccati(self, U, delta, lo, hi):

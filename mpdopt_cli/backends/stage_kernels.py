@@ -23,13 +23,15 @@ derivatives (``hess_{i}``, ``point_hess_{i}`` on their active blocks
 
 REFERENCE = '''
 @njit(cache=True, error_model="numpy")
-def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
+def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
     # phase durations; ts: the horizon's absolute start time; ip: the phase's index (a run-time input, so that the
     # phases sharing this body share its compiled code too).  nth: 0, or P when the durations are states of the
     # recursion (directions and rows ordered x, T, u).  lam (n,): the adjoint
     # just after the phase's end, before its point-cost jump; overwritten
-    # with the adjoint at the phase's start.
+    # with the adjoint at the phase's start.  seed (N+1, n): ∂/∂x of extra terms of J
+    # at the phase's nodes (the node terms of hard constraints; zeros without),
+    # added to the adjoint at each node, so gu, λ and λᵀ∇²F include them.
     N = U.shape[0]
     n = {n}
     m = {m}
@@ -86,7 +88,7 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
                 else:
                     B[k, j, d - na] = col
             for j in range(n):
-                lamc[j] = lam[j]
+                lamc[j] = lam[j] + seed[k + 1, j]
             for r in range(m):
                 gUc[0, r] = 0.0
             eb = 0.0 * Tc[0]
@@ -124,10 +126,12 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
                     gx[k, n + j] = gth[j].real
         for j in range(n):
             lam[j] = lam_new[j]
+    for j in range(n):  # the start node's seed (the previous phase's end: the same state)
+        lam[j] += seed[0, j]
 '''
 REAL = '''
 @njit(cache=True, error_model="numpy")
-def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
+def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
     # Per step: the RK4 stages forward with their Jacobians, carried as
@@ -229,7 +233,7 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
                 else:
                     B[k, j, b - na] = v
         for j in range(n):
-            lamc[j] = lam[j]
+            lamc[j] = lam[j] + seed[k + 1, j]
         for r in range(m):
             gk[r] = 0.0
         eb = 0.0
@@ -329,6 +333,8 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip):
                 H[k, b, a] = Hk[a, b]
         for r in range(m):
             gu[k, r] = gk[r]
+    for j in range(n):  # the start node's seed (the previous phase's end: the same state)
+        lam[j] += seed[0, j]
 '''
 
 CONGRUENCE = '''

@@ -65,6 +65,35 @@ class NodeConstraints:
             self._functions[i] = compile_source(source, NUMPY_PRELUDE,
                                                 f"constraints of phase {i + 1}")[name]
 
+    def _second(self, i: int):
+        """Phase i's generated second derivatives (built on first use: only ddp asks)."""
+        cache = self.__dict__.setdefault("_second_functions", {})
+        if i not in cache:
+            model, members = self.model, self.by_phase[i]
+            v = sp.Matrix(list(model.x) + list(model.u))
+            outputs = [Output(f"Gvv{j}", sp.hessian(self.constraints[c].expr, v), matrix=True)
+                       for j, c in enumerate(members)]
+            name = f"constraint_hessians_{i}"
+            source = generate(name, outputs, model.x, model.u, model.p, model.t, "numpy")
+            cache[i] = compile_source(source, NUMPY_PRELUDE,
+                                      f"constraint Hessians of phase {i + 1}")[name]
+        return cache[i]
+
+    def phase_hessians(self, i: int, X: np.ndarray, U: np.ndarray, t: np.ndarray,
+                       p: np.ndarray) -> list[np.ndarray]:
+        """∇²g of phase i's constraints at its nodes, over v = (x, node input).
+
+        One array (N+1, n+m, n+m) per constraint of the phase (in
+        :attr:`by_phase` order); the node input as in :meth:`phase_values`.
+        """
+        N1 = X.shape[0]
+        out = self._second(i)(X, self.node_inputs(U), p, np.asarray(t))
+        if not isinstance(out, tuple):
+            out = (out,)
+        nv = X.shape[1] + U.shape[1]
+        # a constant Hessian comes back without the node axis
+        return [np.broadcast_to(np.asarray(H), (N1, nv, nv)) for H in out]
+
     def on_steps(self, steps: list[int]) -> "NodeConstraints":
         """The same constraints (and generated functions) on other step counts."""
         copy = object.__new__(NodeConstraints)
@@ -207,32 +236,52 @@ def phr(g, lam: np.ndarray, rho: float, scale: float, lower: float, upper: float
     return psi, update / scale, update
 
 
-def make_hook(nodes: NodeConstraints, state: Multipliers):
+def make_hook(nodes: NodeConstraints, state: Multipliers) -> "AugmentedTerms":
     """The ``Layout.node_terms`` hook: Σ over constraints and nodes of ψ.
 
     ``state`` is read at every call (the outer loop changes it in place).
     """
-    m = len(nodes.model.u)
-    n = len(nodes.model.x)
-    cons = nodes.constraints
-    counted = [nodes.counted(c) for c in range(len(cons))]
-    node_sets = [nodes.nodes(c) for c in range(len(cons))]
+    return AugmentedTerms(nodes, state)
 
-    def hook(states, controls, times, p) -> NodeTerms:
+
+class AugmentedTerms:
+    """Σ over constraints and nodes of ψ (:func:`phr`) as a node-terms hook.
+
+    Called as a :data:`~mpdopt_cli.backends.base.NodeHook` (the cost and its
+    first derivatives); :meth:`hessian` gives the second derivatives at every
+    node, which the stagewise Newton method adds to its stage Hessians.
+    ``state`` is read at every call (the outer loop changes it in place).
+    """
+
+    def __init__(self, nodes: NodeConstraints, state: Multipliers) -> None:
+        self.nodes = nodes
+        self.state = state
+        self.m = len(nodes.model.u)
+        self.n = len(nodes.model.x)
+        cons = nodes.constraints
+        self._counted = [nodes.counted(c) for c in range(len(cons))]
+        self._node_sets = [nodes.nodes(c) for c in range(len(cons))]
+
+    def _members(self, i):
+        """(local index, constraint index, its counted node indices, their multipliers)."""
+        for local, c_index in enumerate(self.nodes.by_phase[i]):
+            k = self._node_sets[c_index][self._counted[c_index]]
+            if len(k):
+                yield local, c_index, k, self.state.lam[c_index][self._counted[c_index]]
+
+    def __call__(self, states, controls, times, p) -> NodeTerms:
+        nodes, state, m, n = self.nodes, self.state, self.m, self.n
+        cons = nodes.constraints
         dtype = np.result_type(*states, *controls, *times, p, 1.0)
         dx = [np.zeros((N + 1, n), dtype) for N in nodes.steps]
         du = [np.zeros((N, m), dtype) for N in nodes.steps]
         dt = [np.zeros(N + 1, dtype) for N in nodes.steps]
         cost = 0.0
-        for i, members in nodes.by_phase.items():
+        for i in nodes.by_phase:
             G, Gx, Gu, Gt = nodes.phase_values(i, states[i], controls[i], times[i], p)
             N = nodes.steps[i]
-            for local, c_index in enumerate(members):
+            for local, c_index, k, lam in self._members(i):
                 c = cons[c_index]
-                k = node_sets[c_index][counted[c_index]]
-                if not len(k):
-                    continue
-                lam = state.lam[c_index][counted[c_index]]
                 psi, dpsi, _ = phr(G[k, local], lam, state.penalty[c_index],
                                    state.scale[c_index], c.lower, c.upper)
                 cost = cost + psi.sum()
@@ -244,4 +293,34 @@ def make_hook(nodes: NodeConstraints, state: Multipliers):
                     np.add.at(du[i], np.minimum(k, N - 1), seed)
         return NodeTerms(cost=cost, dx=dx, du=du, dt=dt)
 
-    return hook
+    def hessian(self, states, controls, times, p) -> list[np.ndarray]:
+        """∇²ψ summed over the constraints, at every node, over v = (x_k, node input).
+
+        With c the scaled constraint, ∇²ψ = ρ c_v c_vᵀ where the node is
+        active (every node of an equality; of an inequality, where
+        λ + ρc > 0) plus ψ'(g) ∇²g: the exact Hessian of the augmented term
+        (the second term with the first-order multiplier estimate ψ'(g)).
+
+        Returns
+        -------
+        list of ndarray
+            Per phase, shape (N_i + 1, n + m, n + m): at node k < N_i over
+            (x_k, U_k), at the last node over (x_N, U_{N-1}).
+        """
+        nodes, state, n, m = self.nodes, self.state, self.n, self.m
+        cons = nodes.constraints
+        out = [np.zeros((N + 1, n + m, n + m)) for N in nodes.steps]
+        for i in nodes.by_phase:
+            G, Gx, Gu, _ = nodes.phase_values(i, states[i], controls[i], times[i], p)
+            Hg = nodes.phase_hessians(i, states[i], controls[i], times[i], p)
+            for local, c_index, k, lam in self._members(i):
+                c = cons[c_index]
+                rho, s = state.penalty[c_index], state.scale[c_index]
+                _, dpsi, _ = phr(G[k, local], lam, rho, s, c.lower, c.upper)
+                z = np.real(G[k, local]) / s + lam / rho
+                active = (z > c.upper / s) | (z < c.lower / s) | (c.lower == c.upper)
+                gv = np.concatenate([Gx[k, local, :], Gu[k, local, :]], axis=1)
+                out[i][k] += (np.where(active, rho / (s * s), 0.0)[:, None, None]
+                              * gv[:, :, None] * gv[:, None, :]
+                              + np.real(dpsi)[:, None, None] * Hg[local][k])
+        return out

@@ -66,9 +66,69 @@ def applicable(layout) -> str | None:
         return "the problem has no controls"
     if any(getattr(ph, "reset", None) is not None for ph in layout.model.phases):
         return "resets: not yet in the stagewise Newton method"
-    if getattr(layout, "node_terms", None) is not None:
-        return "hard constraints: not yet in the stagewise Newton method"
+    terms = getattr(layout, "node_terms", None)
+    if terms is not None:
+        if not callable(getattr(terms, "hessian", None)):
+            return "its node terms have no second derivatives"
+        if len(layout.free):
+            # the node times move with the durations: terms of the Hessian
+            # in T that the stage kernels do not form
+            return "hard constraints with optimised durations are not yet in it"
     return None
+
+
+class _NodeTerms:
+    """The layout's node terms (hard constraints) on the stagewise kernels' arrays.
+
+    Their cost is added to every rollout's J, their first derivatives enter
+    the stage kernels' adjoint (so dJ/dU and the λᵀ∇²F part of every stage
+    Hessian include them) and their second derivatives at node k are added
+    to step k's Hessian; at a phase's last node, a function of
+    x_N = F(x_{N-1}, u_{N-1}) and u_{N-1} like the point cost, as
+    Dᵀ ∇²ψ D with D = ∂(x_N, u_{N-1})/∂(x_{N-1}, u_{N-1}).  The Newton model
+    is then that of the augmented J, exactly.
+    """
+
+    def __init__(self, layout, kern) -> None:
+        self.hook = layout.node_terms
+        self.layout = layout
+        self.kern = kern
+        self.offs = [int(o) for o in kern.offs]
+
+    def split(self, X, U, T):
+        P = len(self.offs) - 1
+        states = [X[self.offs[i] + i:self.offs[i + 1] + i + 1] for i in range(P)]
+        controls = [U[self.offs[i]:self.offs[i + 1]] for i in range(P)]
+        return states, controls, self.layout.backend.node_times(T)
+
+    def cost(self, X, U, T, p) -> float:
+        """Σ ψ along a rollout (NaN where the rollout is not finite)."""
+        if not np.isfinite(X).all():
+            return np.nan
+        with np.errstate(all="ignore"):
+            return float(np.real(self.hook(*self.split(X, U, T), p).cost))
+
+    def data(self, U, X, T, p):
+        """The kernels' stage data with the node terms: dJ/dU of the augmented J."""
+        kern = self.kern
+        parts = self.split(X, U, T)
+        with np.errstate(all="ignore"):
+            terms = self.hook(*parts, p)
+            hess = self.hook.hessian(*parts, p)
+        seed = np.zeros((kern.nodes, X.shape[1]))
+        for i, dx in enumerate(terms.dx):
+            seed[self.offs[i] + i:self.offs[i + 1] + i + 1] = np.real(dx)
+        gu = kern.data(U, X, T, p, seed)
+        gu += np.real(np.concatenate(terms.du, axis=0))
+        n, m = X.shape[1], U.shape[1]
+        D = np.zeros((n + m, n + m))
+        D[n:, n:] = np.eye(m)
+        for i, Hn in enumerate(hess):
+            a, b = self.offs[i], self.offs[i + 1]
+            kern.H[a:b] += Hn[:-1]  # nodes k < N: over (x_k, u_k), the stage's own variables
+            D[:n, :n], D[:n, n:] = kern.A[b - 1], kern.B[b - 1]
+            kern.H[b - 1] += D.T @ Hn[-1] @ D
+        return gu
 
 
 def stagewise_for(layout):
@@ -298,8 +358,11 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
     U_try, X_try = np.empty_like(U), np.empty_like(X)
     kern.kff[:] = 0.0
     kern.Kfb[:] = 0.0
+    nodes = _NodeTerms(layout, kern) if layout.node_terms is not None else None
     with np.errstate(all="ignore"):
         f = kern.rollout(U.copy(), X, 0.0, T, p, lo, hi, U, X) + dur.penalty(z)[0]
+        if nodes is not None:
+            f += nodes.cost(X, U, T, p)
     st = {"nit": 0, "f": f, "g": None, "pg": None, "nhev": 0, "gains": None}
     costs, steps = [f], []
 
@@ -334,7 +397,8 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
     rule = None  # the stop rule, set at the start's gradient
     try:
         while True:
-            gu = kern.data(U, X, T, p)  # compiled: sets no flags numpy would warn about
+            # compiled: sets no flags numpy would warn about
+            gu = kern.data(U, X, T, p) if nodes is None else nodes.data(U, X, T, p)
             st["nhev"] += 1
             layout.nfev += 1
             gpen = dur.penalty(z)[1]
@@ -400,6 +464,8 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
                         f_new = kern.rollout(U, X, alpha, T_new, p, lo, hi, U_try, X_try,
                                              T_new - T) + (dur.penalty(z_new)[0]
                                                            if dur.nz else 0.0)
+                        if nodes is not None and np.isfinite(f_new):
+                            f_new += nodes.cost(X_try, U_try, T_new, p)
                         layout.nfev += 1
                         predicted = -(alpha * (d1 + e1) + alpha * alpha * (d2 + e2))
                         if np.isfinite(f_new) and f_new < f and f - f_new >= c1 * predicted:
