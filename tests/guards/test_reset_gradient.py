@@ -126,3 +126,19 @@ def test_numba_matches_numpy_through_resets(smoothing):
     assert abs(Jc - e0.cost) <= 1e-12 * abs(e0.cost)
     assert np.max(np.abs(gT - e0.grad_T)) <= 1e-11 * np.max(np.abs(e0.grad_T))
     assert fast.backend.cost(U, T) == pytest.approx(e0.cost, rel=1e-12)
+
+
+def test_ddp_declines_resets_and_auto_picks_lbfgs():
+    """A reset without a guard (no node terms): the stagewise Newton method does not
+    differentiate through the switch yet, so it declines and "auto" runs L-BFGS."""
+    from mpdopt_cli.optimize import ddp
+
+    data = copy.deepcopy(PROBLEM)
+    data["phases"][0].pop("guard")
+    data["phases"][0]["optimize_duration"] = False
+    data["phases"][1]["optimize_duration"] = False
+    data["solver"]["method"] = "auto"
+    prep = api.prepare(problem_from_dict(data))
+    assert prep.layout.node_terms is None
+    assert ddp.applicable(prep.layout) == "resets: not yet in the stagewise Newton method"
+    assert prep.method == "lbfgs"
