@@ -175,3 +175,26 @@ def test_restart_with_optimised_durations_under_a_horizon():
     J1, g1 = new.fun(w)
     assert J1 == pytest.approx(J0, rel=1e-13)
     assert np.max(np.abs(g1 - g0)) <= 1e-12 * np.max(np.abs(g0))
+
+
+def test_lockstep_batches_restarted_members_of_other_grids():
+    """Lock-step members restarted onto other grids are batched by grid, each
+    row the member's own sweep (start state and time included)."""
+    from mpdopt_cli.backends import lockstep
+
+    prep = prepared(problem(), "numpy")
+    with lockstep.session() as session:
+        a = session.backend(prep.compiled)
+        b = a.restarted(x0=np.array([0.1, 0.35]), t0=0.8, steps=[4, 9])
+        c = a.restarted(x0=np.array([0.3, 0.0]), t0=0.2)
+        requests, alone = [], []
+        for k, be in enumerate((a, b, c)):
+            lay = prep.layout.restart(x0=be.x0, t0=be.t0, steps=be.steps)
+            U, T = lay.split(random_w(prepared(problem(steps=be.steps), "numpy"), seed=k))
+            requests.append(lockstep._Request(U, T, prep.compiled.p, be.x0, True, be.t0))
+            alone.append(lay.backend.evaluate(U, T, prep.compiled.p))
+        out = a.group._evaluate(requests)
+    for ev, ref in zip(out, alone):
+        assert ev.cost == pytest.approx(ref.cost, rel=1e-14)
+        for g, h in zip(ev.grad_u + [ev.grad_T], ref.grad_u + [ref.grad_T]):
+            np.testing.assert_allclose(g, h, rtol=1e-13, atol=1e-14)
