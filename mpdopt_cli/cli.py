@@ -181,5 +181,4 @@ def mpc(file: ProblemFile, overrides: SetOption = None,
 
     Example: mpdopt mpc problems/cartpole-mpc.toml --runs 4
     """
-    from .commands.mpc import mpc_command
-    mpc_command(file, out, overrides or [], max_iter, backend, runs, dask, quiet, as_json)
+    _command("mpc")(file, out, overrides or [], max_iter, backend, runs, dask, quiet, as_json)
