@@ -13,7 +13,7 @@ INTERRUPT_ON_IMPORT = textwrap.dedent("""
             if name == "numpy":
                 raise KeyboardInterrupt
     sys.meta_path.insert(0, Interrupt())
-    sys.argv = ["mpdopt", "--help"]
+    sys.argv = ["mpdopt", "check", "x.toml"]  # help no longer imports numpy; check does
     from mpdopt_cli.launch import main
     main()
 """)
