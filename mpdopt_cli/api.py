@@ -529,7 +529,7 @@ def warm_start(prep: Prepared, previous: Result) -> np.ndarray:
                            f"({previous.control_names}) than this problem ({names})",
                            path="init")
     controls = []
-    durations = np.array([ph.duration for ph in model.phases])
+    durations = layout.durations0.copy()
     for i, ph in enumerate(model.phases):
         rows = previous.phase_index == i
         if not rows.any():
@@ -539,7 +539,7 @@ def warm_start(prep: Prepared, previous: Result) -> np.ndarray:
         t0 = t_prev[0] if len(t_prev) else 0.0
         span = previous.phases[i].t_end - previous.phases[i].t_start
         s_prev = (t_prev - t0) / span if span > 0 else np.zeros(len(t_prev))
-        s_new = (np.arange(ph.steps) + 0.5) / ph.steps
+        s_new = (np.arange(layout.steps[i]) + 0.5) / layout.steps[i]
         idx = np.clip(np.searchsorted(s_prev, s_new, side="right") - 1, 0, len(vals) - 1)
         controls.append(vals[idx])
         if ph.optimize_duration:
@@ -575,7 +575,7 @@ def _result(prep: Prepared, w: np.ndarray, ev, layout: Layout) -> Result:
             u_rows.append(np.vstack([Ui, Ui[-1:]]) if m_user else np.zeros((len(tt), 0)))
         res = ev.residuals[i]
         phases.append(PhaseResult(
-            name=ph.name, t_start=float(tt[0]), t_end=float(tt[-1]), steps=ph.steps,
+            name=ph.name, t_start=float(tt[0]), t_end=float(tt[-1]), steps=int(layout.steps[i]),
             running_cost=float(ev.running[i]), point_cost=float(ev.point[i]),
             residual=float(np.linalg.norm(res)) if len(res) else None))
     u_all = np.vstack(u_rows)
