@@ -13,11 +13,13 @@ _LAZY = {
     **dict.fromkeys(["MpdoptError", "ProblemError", "SolverError"], ".errors"),
     **dict.fromkeys(["PhaseResult", "Result"], ".result"),
     "load_problem": ".spec",
+    **dict.fromkeys(["run_mpc", "write_mpc_results", "MpcResult"], ".mpc"),
 }
 
 __all__ = ["__version__", "load_problem", "prepare", "solve", "solve_many", "write_results",
            "read_results", "evaluate_controls", "Result", "PhaseResult",
-           "MpdoptError", "ProblemError", "SolverError"]
+           "MpdoptError", "ProblemError", "SolverError", "run_mpc", "write_mpc_results",
+           "MpcResult"]
 
 
 def _version() -> str:
