@@ -8,6 +8,7 @@ for the controls (or control rates) U_i of every phase, held constant on each
 of the phase's steps, and the phase durations T_i (step h_i = T_i / N_i), and
 its exact gradient with respect to both: the adjoint of the RK4 map itself,
 stage by stage, so the gradient is that of the J the optimiser sees.
+
 A phase with a reset (``CompiledPhase.reset``, section 7) starts at
 R_i(x⁻, t_s) of the previous phase's end state x⁻ at the switch time t_s
 instead of at x⁻; the adjoint passes the switch through R_xᵀ and R_t's
