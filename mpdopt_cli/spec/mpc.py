@@ -157,6 +157,12 @@ def check_mpc(problem: Any) -> Mpc:
                 raise _unknown(kind, name, names, f"mpc.plant.{key}.{name}", file)
     plant_values(problem)  # every expression parses, every value is finite
     for i, ph in enumerate(problem.phases):
+        if getattr(ph, "guard", None) is not None:
+            raise ProblemError("`mpdopt mpc` does not yet run guarded phases: the plant "
+                               "switches at fixed times only",
+                               file=file, path=f"phases[{i}].guard",
+                               hint="plan the guarded problem with `mpdopt solve`; for the "
+                                    "loop, replace the guard by the switch time it found")
         if ph.optimize_duration:
             raise ProblemError("`mpdopt mpc` runs on fixed phase durations; optimised "
                                "durations are not supported in the loop",
