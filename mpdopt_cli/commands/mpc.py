@@ -196,6 +196,15 @@ def mpc_table(result, folder, records: list[dict[str, Any]] | None = None):
     for r in result.final_residuals:
         cl, ol = r["closed_loop"], r["open_loop"]
         rows.append((f"  |f| {r['phase']}", f"closed {_fmt(cl)}, open {_fmt(ol)}"))
+    if result.constraint_violation is not None:
+        rows.append(("constraint violation", f"closed {_fmt(result.constraint_violation)}, "
+                     f"open {_fmt(result.open_loop_constraint_violation)} (on the plant)"))
+        for c in result.constraints or []:
+            rows.append((f"  {c['name']} ({c['phase']})",
+                         f"closed {_fmt(c['max_violation'])}, open {_fmt(c['open_loop'])}"))
+        unmet = int(result.samples - sum(bool(c) for c in result.converged))
+        if unmet:
+            rows.append(("  samples not converged", str(unmet)))
     stats = result.solve_time_stats()
     if stats["median"] is not None:
         rows.append(("solve per sample", f"median {stats['median'] * 1e3:.3g} ms, p95 "

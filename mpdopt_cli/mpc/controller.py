@@ -14,6 +14,16 @@ layout, so nothing is generated or compiled inside the loop.
 Warm start: the previous plan shifted by Ts, its last control repeated.  A
 solve that fails (a non-finite trajectory) is counted and the shifted
 previous plan is applied instead.
+
+Hard constraints (section 6): every sample's solve enforces them on its own
+restarted grid (the same generated node functions, by
+:meth:`~mpdopt_cli.constraints.HardConstraints.on`), with the
+augmented-Lagrangian outer loop inside the sample's ``max_iter``.  The
+controls are warm-started from the shifted plan; the multipliers and
+penalties start afresh at every sample (the API takes a multiplier warm
+start only with a previous ``Result`` on the same grid).  A solve that ends
+with a finite trajectory but a violation above ``constraint_tol`` is not
+converged, not failed: its plan is applied.
 """
 
 from __future__ import annotations
@@ -102,13 +112,9 @@ class Controller:
         self.mode = self.mpc.mode
         self.max_iter = self.mpc.max_iter if max_iter is None else int(max_iter)
         self.method = prep.method
-        if getattr(prep, "hard", None) is not None:
-            # their node terms are sized to the file's grid, not to a restarted one
-            raise ProblemError("hard constraints (state_bounds, path constraints, hard point "
-                               "constraints) are not supported in the closed loop yet",
-                               file=problem.source, path="mpc",
-                               hint="run the loop on the soft problem (point constraints "
-                                    "as penalties, no state or path bounds)")
+        #: Whether the problem has hard constraints (section 6): every sample's
+        #: solve enforces them on its restarted grid (api.solve puts them there).
+        self.hard = getattr(prep, "hard", None) is not None
         self.feedback = bool(self.mpc.feedback)
         if self.feedback and self.method != "ddp":
             raise ProblemError(f"feedback gains come from the ddp method, but this problem "
@@ -172,7 +178,7 @@ class Controller:
                            max_iter=self.max_iter if max_iter is None else max_iter)
         if result.status == 3 and "interrupt" in result.message:
             raise KeyboardInterrupt
-        if result.status == 2 or not np.isfinite(result.cost):
+        if failed(result):
             return None, result
         return self._plan(layout, result, durations, steps), result
 
@@ -188,6 +194,23 @@ class Controller:
         gains = getattr(result, "gains", None)
         G = np.concatenate([np.asarray(g, float) for g in gains]) if gains else None
         return Plan(U=np.concatenate(U), X=X, h=h, gains=G)
+
+
+def failed(result) -> bool:
+    """Whether a sample's solve failed (nothing usable to apply).
+
+    A non-finite trajectory always is.  Without hard constraints, so is
+    status 2 (the optimiser's failure), as before.  With them, status 2 also
+    says that the outer loop stopped above ``constraint_tol`` (stalled,
+    capped penalties): its last iterate is a finite plan closer to feasible
+    than the shifted previous one, so it is applied and the sample counted
+    as not converged.
+    """
+    if not np.isfinite(result.cost) or getattr(result, "failure", None) is not None:
+        return True
+    if result.status != 2:
+        return False
+    return getattr(result, "constraint_violation", None) is None
 
 
 def _split(U: np.ndarray, steps: list[int]) -> list[np.ndarray]:

@@ -27,7 +27,7 @@ import numpy as np
 from .. import api
 from ..spec import Problem, load_problem
 from ..spec.mpc import check_mpc
-from .controller import Controller, PlanFailed
+from .controller import Controller, PlanFailed, failed as solve_failed
 from .plant import Plant, PlantBlowup
 from .result import MpcResult, Trajectory
 
@@ -73,6 +73,7 @@ class _Sim:
         self.t = [0.0]
         self.xs = [self.x.copy()]
         self.us: list[np.ndarray] = []
+        self.phases: list[int] = []  # the phase of every step
         self.last_u = None
 
     def step(self, u: np.ndarray, t: float, h: float, phase: int) -> None:
@@ -80,6 +81,7 @@ class _Sim:
         self.q += dq
         self.last_u = u
         self.us.append(np.array(u, float))
+        self.phases.append(phase)
         self.t.append(t + h)
         self.xs.append(self.x.copy())
 
@@ -204,7 +206,7 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
             solve_s.append(dt)
             iters.append(int(res.nit))
             conv.append(bool(res.success))
-            failed.append(res.status == 2 or not np.isfinite(res.cost))
+            failed.append(solve_failed(res))
             for i in range(n_s):
                 u = plan.U[i]
                 if controller.feedback and plan.gains is not None:
@@ -272,12 +274,83 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
         final_residuals=residuals, first_solve_s=first_solve_s, method=controller.method,
         backend=prep.backend.name, integrator=plant.integrator,
         parameters=dict(plant.parameters), source=problem.source, problem_spec=problem)
+    if prep.hard is not None:
+        _constraint_results(result, prep, sim, open_sim)
     result.timings = {"load_s": base.get("load_s", 0.0),
                       "compile_s": base.get("compile_s", prep.compile_s) + controller.compile_s,
                       "solve_s": float(np.sum(solve_s))}
     result.phases = _phase_results(problem, result)
     result.wall_time_s = time.perf_counter() - started + result.timings["load_s"]
     return result
+
+
+def plant_violations(hard, sim: _Sim, p: np.ndarray) -> list[dict]:
+    """Every state bound's and path constraint's largest violation on the plant.
+
+    g is evaluated at the plant's nodes (every step's start and the end of
+    the last step; the sample times among them) with the plant's states and
+    the controls applied on each step, the last node of a phase taking the
+    phase's last applied control, exactly as section 6 places a solve's
+    nodes.  A node where the loop switches phase counts for both phases.
+    The model's parameters are used: a bound is the file's requirement, not
+    the plant's.  Point constraints are not here: their |f| at the phase
+    ends is ``final_residuals``.
+
+    Returns
+    -------
+    list of dict
+        Per constraint: name, kind, phase, max_violation and t_max_violation
+        (None for a phase the run never reached).
+    """
+    nodes = hard.nodes
+    X = np.asarray(sim.xs, float)
+    U = np.asarray(sim.us, float).reshape(len(sim.us), -1)
+    t = np.asarray(sim.t, float)
+    steps = np.asarray(sim.phases, int)
+    out = []
+    for k, c in enumerate(nodes.constraints):
+        if c.last_only:
+            continue
+        entry = {"name": c.name, "kind": c.kind, "phase": c.phase_name,
+                 "max_violation": None, "t_max_violation": None}
+        out.append(entry)
+        idx = np.flatnonzero(steps == c.phase)
+        if not idx.size:
+            continue
+        # contiguous runs of the phase's steps (one in either mode), each with its end node
+        worst, at = 0.0, float(t[idx[0]])
+        for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
+            G = nodes.phase_values(c.phase, X[run[0]:run[-1] + 2], U[run], t[run[0]:run[-1] + 2],
+                                   p)[0]
+            g = np.real(np.asarray(G, float)[:, nodes.by_phase[c.phase].index(k)])
+            first = getattr(c, "first_node", 0) if run[0] == 0 else 0
+            v = np.asarray(c.violation(g), float)[first:]
+            v = np.where(np.isfinite(v), v, np.inf)
+            if v.size and float(v.max()) > worst:
+                worst, at = float(v.max()), float(t[run[0] + first + int(np.argmax(v))])
+        entry["max_violation"], entry["t_max_violation"] = worst, at
+    return out
+
+
+def _constraint_results(result: MpcResult, prep, sim: _Sim, open_sim) -> None:
+    """Fill the result's constraint fields: the closed loop's and the replay's violations."""
+    from ..constraints import state_bounds
+    hard, p = prep.hard, prep.layout.p
+    closed = plant_violations(hard, sim, p)
+    opened = None if open_sim is None else plant_violations(hard, open_sim, p)
+
+    def largest(entries):
+        values = [e["max_violation"] for e in entries if e["max_violation"] is not None]
+        return float(max(values, default=0.0))
+
+    result.constraint_violation = largest(closed)
+    result.open_loop_constraint_violation = None if opened is None else largest(opened)
+    for i, e in enumerate(closed):
+        e["open_loop"] = None if opened is None else opened[i]["max_violation"]
+        e["open_loop_t"] = None if opened is None else opened[i]["t_max_violation"]
+    result.constraints = closed
+    result.constraint_state_bounds = state_bounds(prep.problem)
+    result.constraint_tol = float(hard.tol)
 
 
 def _measured(x: np.ndarray, noise: np.ndarray, nu: int) -> np.ndarray:

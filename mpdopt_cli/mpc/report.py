@@ -24,6 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..report.animation import ANIMATION_NAME, render_animation
+from ..report.figures import _state_bounds
 from ..report.figures import (TIME_LABEL, axis_label, new_figure, plain_label,
                               save_figure)
 from ..report.folder import (_animation_table, _clean_stale_siblings, _draw,
@@ -100,6 +101,9 @@ def run_record(result: MpcResult) -> dict[str, Any]:
               "deadline_misses": result.deadline_misses,
               "solve_median_s": stats["median"], "solve_max_s": stats["max"],
               "message": result.message}
+    if result.constraint_violation is not None:  # hard constraints, on the plant
+        record["constraint_violation"] = result.constraint_violation
+        record["open_loop_constraint_violation"] = result.open_loop_constraint_violation
     for r in result.final_residuals:
         record[f"residual_{r['phase']}_closed_loop"] = r["closed_loop"]
         record[f"residual_{r['phase']}_open_loop"] = r["open_loop"]
@@ -139,6 +143,8 @@ def draw_closed_loop_states(result: MpcResult, path: Path) -> Path:
         ax.plot(result.t, result.x_measured[:, i], ".", color="C0", markersize=3,
                 alpha=0.6, label="measured" if i == 0 else None)
         ax.set_ylabel(axis_label(name))
+    if result.constraint_state_bounds:  # the file's hard state bounds, dashed
+        _state_bounds([(None, result)], list(names), axes)
     axes[-1].set_xlabel(TIME_LABEL)
     _finish(fig, axes, result, "closed-loop states")
     return save_figure(fig, path)

@@ -90,6 +90,15 @@ class MpcResult:
     problem_spec: Any = None
     report_errors: list[str] = field(default_factory=list)
     runs: list[dict[str, Any]] | None = None
+    #: Hard constraints (section 6), None without any: the largest violation of
+    #: every state bound and path constraint on the plant's nodes, closed loop
+    #: and open-loop replay, and per constraint (name, kind, phase,
+    #: max_violation, t_max_violation, open_loop, open_loop_t).
+    constraint_violation: float | None = None
+    open_loop_constraint_violation: float | None = None
+    constraints: list[dict[str, Any]] | None = None
+    constraint_state_bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    constraint_tol: float | None = None
 
     @property
     def samples(self) -> int:
@@ -137,7 +146,11 @@ class MpcResult:
             "closed_loop_cost": float(self.closed_loop_cost),
             "open_loop_cost": None if self.open_loop_cost is None else float(self.open_loop_cost),
             "final_residuals": self.final_residuals,
-            "constraint_violation": None,
+            "constraint_violation": self.constraint_violation,
+            "open_loop_constraint_violation": self.open_loop_constraint_violation,
+            **({"constraints": self.constraints} if self.constraints is not None else {}),
+            **({"constraint_tol": self.constraint_tol}
+               if self.constraint_tol is not None else {}),
             "solve_time_s": self.solve_time_stats(),
             "first_solve_s": float(self.first_solve_s),
             "deadline_misses": self.deadline_misses,
