@@ -18,6 +18,8 @@ with the very same arithmetic):
     products with h = T/N), every node's Hessian from the symbolic second
     derivatives (:func:`~mpdopt_cli.symbolic.compile.second_order_source`),
     so nothing is differenced.  The adjoint also gives λ_k and dJ/du_k.
+    ``stage_data_real_seeded`` takes per-node seeds ∂/∂x_k of extra terms
+    of J (hard constraints' node terms) into that adjoint.
 ``stage_data`` (the reference)
     The same outputs from complex steps (ε = 1e-30): one complex RK4 step
     and its adjoint per column.  Exact to round-off too, 3-5× slower; tests

@@ -25,6 +25,16 @@ O(N (n + m)³) per iteration.  The feedback keeps far-off steps on the
 nonlinear trajectory, which is what lets it cross a swing-up in tens of
 iterations where the same Newton direction along a straight line in U stalls.
 
+Hard constraints (``Layout.node_terms``, the augmented Lagrangian's terms
+at the nodes, :mod:`mpdopt_cli.constraints`) are part of J here as in every
+method: their gradient seeds the stage kernels' adjoint, so the λᵀ∇²F part of
+every stage Hessian includes them, and their own second derivatives (ρ c_v
+c_vᵀ where active, plus the multiplier estimate times ∇²g) are added to the
+stage of their node, the last node's through the step map as the point
+cost's are (:class:`_NodeTerms`): the Newton step is that of the augmented J.
+The outer loop (multiplier and penalty updates) calls this method as its
+inner solve, with its inner tolerance as ``gtol``.
+
 Optimised durations are states of the recursion: constant along the
 horizon, free at its start, so that the Newton step moves them together with
 the controls (dx_{k+1}/dT from the same kernel).  Where the model is not
