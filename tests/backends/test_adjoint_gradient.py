@@ -47,9 +47,14 @@ def test_gradient_matches_complex_step(case):
     assert err < 1e-10, f"relative gradient error {err:.2e}"
 
 
-# Each numba case compiles a module (seconds, cold): a subset covering every
-# form, phase layout, smoothing and optimised durations.
-NUMBA_CASES = [CASES[0], CASES[4], CASES[9], CASES[11], CASES[12]]
+# Each numba case compiles a module (the slow part of this file, cold): a
+# subset covering every form, phase layout, smoothing, node controls and
+# optimised durations, whose models the other numba tests below reuse (a
+# model compiled once serves every test of the session, tests/optimize's
+# ddp tests included).  Three explicit phases; three with both forms and
+# smoothing; three with both forms and durations; two with both forms,
+# smoothing, node controls and durations.
+NUMBA_CASES = [CASES[2], CASES[9], CASES[11], CASES[14]]
 
 
 @pytest.mark.parametrize("case", NUMBA_CASES, ids=_id)
@@ -124,24 +129,27 @@ def test_hessian_vector_product(case):
     assert q @ Hp == pytest.approx(p @ Hq, rel=1e-10)
 
 
-@pytest.mark.parametrize("case", [
-    dict(phases=2, descriptor=True, smoothing=True, optimize_duration=True),
+@pytest.mark.parametrize("case, negative_cube", [
+    (CASES[14], False),
     # Phase 2 has th**3 at a negative th: an integer power must stay exact
     # in complex arithmetic (numba's complex ** int is not).
-    dict(phases=3),
-], ids=_id)
-def test_numba_hessian_vector_product_matches_numpy(case):
+    (CASES[2], True),
+], ids=lambda v: _id(v) if isinstance(v, dict) else None)
+def test_numba_hessian_vector_product_matches_numpy(case, negative_cube):
     """The compiled backend's complex sweep gives the reference's H p."""
     data = problem_dict(**case)
     ref, fast = prepared(data, "numpy"), prepared(data, "numba")
     w = random_w(ref, seed=11)
     p = np.random.default_rng(2).standard_normal(w.size)
+    if negative_cube:  # the trajectory is the one the comment above is about
+        assert "th**3" in str(data["phases"][1])
+        assert ref.layout.evaluate(w).states[1][:, 0].min() < 0
     Hp0, Hp1 = ref.layout.hessp(w, p), fast.layout.hessp(w, p)
     assert fast.layout.reference is fast.backend
     assert np.max(np.abs(Hp1 - Hp0)) <= 1e-12 * np.max(np.abs(Hp0))
 
 
-@pytest.mark.parametrize("case", [CASES[4], CASES[12]], ids=_id)
+@pytest.mark.parametrize("case", [CASES[11], CASES[14]], ids=_id)
 def test_cost_only_sweep_is_the_same_j(case):
     """The forward sweep without tape computes bit for bit the J of the full one."""
     data = problem_dict(**case)
