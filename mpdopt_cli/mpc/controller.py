@@ -19,9 +19,10 @@ Hard constraints (section 6): every sample's solve enforces them on its own
 restarted grid (the same generated node functions, by
 :meth:`~mpdopt_cli.constraints.HardConstraints.on`), with the
 augmented-Lagrangian outer loop inside the sample's ``max_iter``.  The
-controls are warm-started from the shifted plan; the multipliers and
-penalties start afresh at every sample (the API takes a multiplier warm
-start only with a previous ``Result`` on the same grid).  A solve that ends
+controls are warm-started from the shifted plan.  In receding mode the
+multipliers and penalties are too (shifted like the controls, through
+``init=Result``, the only way the API takes them: on the same grid); in
+shrinking mode every sample's grid is another, and they start afresh.  A solve that ends
 with a finite trajectory but a violation above ``constraint_tol`` is not
 converged, not failed: its plan is applied.
 """
@@ -51,12 +52,18 @@ class Plan:
         Each step's length, seconds.
     gains : ndarray, shape (K, m, n) or None
         Feedback gains u = U_k + K_k (x - X_k) of each step (method ddp).
+    constraint_state : Multipliers or None
+        The hard constraints' multipliers and penalties the solve ended with.
+    result : Result or None
+        The solve it came from (the rows a multiplier warm start is laid on).
     """
 
     U: np.ndarray
     X: np.ndarray
     h: np.ndarray
     gains: np.ndarray | None = None
+    constraint_state: object = None
+    result: object = None
 
     def shifted(self, k: int) -> "Plan":
         """The plan ``k`` steps later: the first k dropped, the last repeated k times."""
@@ -68,10 +75,20 @@ class Plan:
                 return np.repeat(last[None], len(a), axis=0)
             return np.concatenate([a[k:], np.repeat(last[None], k, axis=0)])
 
+        state = self.constraint_state
+        if state is not None:  # node multipliers shift like the controls; a point's stays
+            state = state.copy()
+            state.lam = [lam if len(lam) < 2 else shift(lam, lam[-1]) for lam in state.lam]
         return Plan(U=shift(self.U, self.U[-1]),
                     X=np.vstack([shift(self.X[:-1], self.X[-1]), self.X[-1:]]),
                     h=shift(self.h, self.h[-1]),
-                    gains=None if self.gains is None else shift(self.gains, self.gains[-1]))
+                    gains=None if self.gains is None else shift(self.gains, self.gains[-1]),
+                    constraint_state=state, result=self.result)
+
+
+#: Receding mode with hard constraints: start each sample's multipliers and
+#: penalties from the previous sample's, shifted like the controls.
+WARM_MULTIPLIERS = True
 
 
 def restart(layout, *, x0: np.ndarray, t0: float, steps: list[int], durations: list[float]):
@@ -173,6 +190,9 @@ class Controller:
         init = None
         if warm is not None:
             init = layout.join(_split(warm.U, steps), np.asarray(durations, float))
+            if self.hard and WARM_MULTIPLIERS and self.mode == "receding" \
+                    and warm.constraint_state is not None and warm.result is not None:
+                init = self._warm_result(warm, steps)
         # the file's method as `mpdopt solve` runs it ("auto" with its second path)
         result = api.solve(prep, init=init,
                            max_iter=self.max_iter if max_iter is None else max_iter)
@@ -181,6 +201,24 @@ class Controller:
         if failed(result):
             return None, result
         return self._plan(layout, result, durations, steps), result
+
+    def _warm_result(self, warm: Plan, steps: list[int]):
+        """The previous Result with the shifted plan's inputs and multipliers.
+
+        ``api.solve`` reuses a previous solve's multipliers and penalties only
+        through ``init=Result`` on the same grid (receding mode: the file's
+        steps every sample); its controls are then read from the result's
+        rows, so the rows get the shifted inputs (the last repeated at each
+        phase's end node, as a result lays them out).
+        """
+        init = copy.copy(warm.result)
+        rows = np.vstack([np.vstack([U, U[-1:]]) for U in _split(warm.U, steps)])
+        if self.smoothing:
+            init.v = rows
+        else:
+            init.u = rows
+        init.constraint_state = warm.constraint_state
+        return init
 
     def _plan(self, layout, result, durations, steps) -> Plan:
         U, _ = layout.split(result.w)
@@ -193,7 +231,8 @@ class Controller:
         h = np.concatenate([np.full(N, T / N) for N, T in zip(steps, durations)])
         gains = getattr(result, "gains", None)
         G = np.concatenate([np.asarray(g, float) for g in gains]) if gains else None
-        return Plan(U=np.concatenate(U), X=X, h=h, gains=G)
+        return Plan(U=np.concatenate(U), X=X, h=h, gains=G,
+                    constraint_state=getattr(result, "constraint_state", None), result=result)
 
 
 def failed(result) -> bool:

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from mpdopt_cli import api
 from mpdopt_cli.cli import app
+from mpdopt_cli.mpc import controller as controller_module
 from mpdopt_cli.mpc import run_mpc
 from mpdopt_cli.spec import load_problem
 from mpc_problems import read_csv, write
@@ -19,21 +20,21 @@ from mpc_problems import read_csv, write
 V_MAX = 0.6
 
 
-def bounded_text(plant: str = "") -> str:
+def bounded_text(plant: str = "", *, v_max: float = V_MAX, mpc: str = "") -> str:
     """Rest to rest over x = 0 -> 1 in 2 s with ½∫u², x'' = u/mass, v <= 0.6 and the end
     exact (hard).  Unbounded, the optimum's v peaks at 0.75: the bound is active from
     0.4 s to 1.4 s.  Ts is one step, so closed_loop.csv has a row at every plant node."""
     return "\n".join([
         'name = "di-bound"', 'states = ["x", "v"]', 'controls = ["u"]',
         "[parameters]", "mass = 1.0", "[initial]", "x = 0.0", "v = 0.0",
-        "[state_bounds]", f"v = [-inf, {V_MAX}]",
+        "[state_bounds]", f"v = [-inf, {v_max}]",
         "[[phases]]", 'name = "p1"', "duration = 2.0", "steps = 10",
         "[phases.dynamics]", 'x = "v"', 'v = "u/mass"',
         "[phases.cost]", "Qx = [0.0, 0.0]", "Qu = 1.0",
         "[phases.point_constraint]", 'f = ["x - 1", "v"]', "Q = 100", "hard = true",
         "[solver]", 'method = "ddp"', 'backend = "numpy"', "max_iter = 500",
         "gtol = 1e-10", "constraint_tol = 1e-9", "continuation = []",
-        "[mpc]", "sample_time = 0.2", "max_iter = 200",
+        "[mpc]", "sample_time = 0.2", "max_iter = 200", mpc,
         "[mpc.plant]", 'integrator = "rk4"', plant,
     ]) + "\n"
 
@@ -95,3 +96,21 @@ def test_constraint_violation_is_the_bound_on_the_csv_rows(mismatch):
     converged = [r[header.index("converged")] for r in rows[:-1]]
     assert converged[-1] == "false" and summary["failures"] == 0
     assert summary["status"] == 0
+
+
+def test_receding_multipliers_warm_start_the_next_sample(tmp_path, monkeypatch):
+    # Receding: every sample's grid is the file's, so the previous sample's
+    # multipliers and penalties (shifted like the controls) start the next
+    # solve.  The same constrained optimum is reached (the states agree with a
+    # loop whose samples start the multipliers afresh) in fewer iterations.
+    text = bounded_text(v_max=0.56, mpc='mode = "receding"\nduration = 1.0')
+    problem = load_problem(write(tmp_path, text))
+    prep = api.prepare(problem)
+    loops = {}
+    for warm in (False, True):
+        monkeypatch.setattr(controller_module, "WARM_MULTIPLIERS", warm)
+        loops[warm] = run_mpc(problem, prep=prep, replay=False)
+        assert loops[warm].status == 0 and loops[warm].converged.all(), loops[warm].message
+    assert np.sum(np.abs(loops[True].x[:, 1] - 0.56) <= 1e-8) >= 2  # the bound is active
+    assert np.abs(loops[True].x - loops[False].x).max() <= 1e-8
+    assert loops[True].iterations[1:].sum() < loops[False].iterations[1:].sum()
