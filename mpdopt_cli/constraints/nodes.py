@@ -108,7 +108,7 @@ class NodeConstraints:
         """The node indices of constraint ``c_index`` within its phase."""
         c = self.constraints[c_index]
         N = self.steps[c.phase]
-        return np.array([N]) if c.last_only else np.arange(N + 1)
+        return np.array([N]) if c.last_only else np.arange(c.first_node, N + 1)
 
     def counted(self, c_index: int) -> np.ndarray:
         """Which of :meth:`nodes` a decision can move (bool per node).
@@ -118,7 +118,8 @@ class NodeConstraints:
         """
         mask = np.ones(len(self.nodes(c_index)), bool)
         c = self.constraints[c_index]
-        if c.phase == 0 and not c.last_only and not self.moves_at_start[c_index]:
+        if (c.phase == 0 and not c.last_only and c.first_node == 0
+                and not self.moves_at_start[c_index]):
             mask[0] = False
         return mask
 
@@ -157,7 +158,8 @@ class NodeConstraints:
             t0, the inputs at 0, which it does not depend on).
         """
         fixed = [c for c in self.by_phase.get(0, [])
-                 if not self.constraints[c].last_only and not self.moves_at_start[c]]
+                 if not self.constraints[c].last_only and self.constraints[c].first_node == 0
+                 and not self.moves_at_start[c]]
         if not fixed:
             return []
         m = len(self.model.u)
