@@ -24,6 +24,7 @@ bench: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/startup.py
+	$(BIN)/python bench/constraints.py
 	$(BIN)/python bench/robustness.py --variants 20
 
 schema: $(STAMP)

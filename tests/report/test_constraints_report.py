@@ -234,7 +234,7 @@ def test_end_table_without_constraints_is_unchanged():
 
 CORE = importlib.util.find_spec("mpdopt_cli.constraints") is not None
 EXAMPLES = ["bryson-denham.toml", "cartpole-track-limit.toml",
-            "rover-lift-exact.toml"]
+            "rover-upright-hard.toml"]
 
 
 @pytest.mark.skipif(not CORE, reason="the hard-constraint keys of the problem file "
