@@ -105,3 +105,26 @@ def test_two_sided_path_constraint_matches_slsqp():
     assert np.min(entry["g"]) >= low - 1e-6 and np.max(entry["g"]) <= high + 1e-6
     # both sides bind: multipliers of both signs (J per unit of g)
     assert entry["multiplier"].max() > 1e-3 and entry["multiplier"].min() < -1e-3
+
+
+@pytest.mark.parametrize("steps", [30, 60])
+def test_bryson_denham_against_its_continuous_optimum(steps):
+    """J_N - J* = 9 h² to leading order, J* = 4/(9l) = 4 for l = 1/9.
+
+    The continuous optimum (Bryson, Denham & Dreyfus 1963) has u* linear,
+    of slope 2/(9l²) = 18, on the entry and exit arcs [0, 3l] and [1 - 3l, 1]
+    and 0 on the bound.  RK4 is exact for x'' = u with u held on a step, so
+    the only mesh error is the control's: the discrete optimum is the
+    least-norm piecewise-constant control meeting the same linear
+    conditions, and its J exceeds J* by ½‖u* - ū‖², ū the step averages of
+    u*: ½ · 18² · h²/12 over the arcs' length 6l = 2/3, i.e. 9 h².  With
+    N = 30 and 60 the arcs' ends lie on nodes; the measured (J_N - 4) N² is
+    9.045 and 9.011 (the next term is O(h³)).
+    """
+    problem = bryson_denham("auto")
+    problem["phases"][0]["steps"] = steps
+    result = api.solve(problem_from_dict(problem))
+    assert result.success, result.message
+    h = 1.0 / steps
+    assert abs((result.cost - 4.0) / h**2 - 9.0) < 0.3, result.cost
+    assert np.max(result.x[:, 0]) <= XMAX + 1e-8
