@@ -12,6 +12,15 @@ interval between control updates is one smooth initial-value problem.
   grid, the map of section 2 of the contract; with no mismatch the plant
   then is the model, step for step.
 
+A guarded phase (section 7) ends where its guard g(x, t) falls to zero:
+:meth:`Plant.advance_guarded` finds the crossing on the plant's own
+trajectory (with DOP853 by ``solve_ivp``'s terminal event of direction -1,
+located by its root finder on the dense output; with RK4 by the sign change
+of g between a step's ends, the crossing then located by ``brentq`` on a
+fresh RK4 sub-step of length s from the step's start, so the state at the
+crossing is the RK4 map's own), and :meth:`Plant.reset` applies the next
+phase's x+ = R(x-, t) there, both with the plant's parameters.
+
 The running cost of the problem (with the MODEL's parameters: the J the
 controller minimises) is integrated alongside, as q in z = [x; q], so the
 closed loop's J is measured on the plant's own trajectory.
@@ -77,6 +86,36 @@ class Plant:
             self.x0[sym.state_names.index(name)] = value
         self.integrator = spec.integrator
         self._disturbance = self._lower(sym, values["disturbance"])
+        self._guards = [self._lower_guard(sym, ph.guard) for ph in sym.phases]
+
+    @staticmethod
+    def _lower_guard(sym, guard):
+        """A phase's guard as g(x, p, t) -> float, or None for an unguarded phase."""
+        if guard is None:
+            return None
+        # The parsed, whitelisted sympy tree of the file's guard, printed as numpy.
+        return sp.lambdify(list(sym.x) + list(sym.p) + [sym.t], guard, modules="numpy")
+
+    def guarded(self, phase: int) -> bool:
+        """Whether the phase ends at its guard's crossing (section 7)."""
+        return self._guards[phase] is not None
+
+    def guard(self, x: np.ndarray, t: float, phase: int) -> float:
+        """The phase's guard g(x, t) with the plant's parameters."""
+        return float(self._guards[phase](*x, *self.p, t))
+
+    def reset(self, x: np.ndarray, t: float, phase: int) -> np.ndarray:
+        """The start state of ``phase`` from the previous phase's end state ``x`` at ``t``.
+
+        x+ = R(x-, t) with the plant's parameters where the phase starts
+        with a reset, else ``x`` itself (continuity).
+        """
+        R = self.phases[phase].reset
+        if R is None:
+            return np.array(x, float)
+        out = R(np.asarray(x, float)[None], np.zeros((1, self.m)), self.p,
+                np.array([t], float))[0]
+        return np.array(out, float).reshape(-1)
 
     @staticmethod
     def _lower(sym, exprs: dict) -> list[tuple[int, object]]:
@@ -123,6 +162,47 @@ class Plant:
                               f"'{self.names[phase]}'", phase=self.names[phase], time=t)
         return x_new, dq
 
+    def advance_guarded(self, x: np.ndarray, u: np.ndarray, t: float, h: float,
+                        phase: int) -> tuple[np.ndarray, float, float | None]:
+        """As :meth:`advance`, stopping early where the phase's guard falls to zero.
+
+        Returns
+        -------
+        x : ndarray
+            The state at ``t + h``, or x- at the crossing.
+        dq : float
+            The running cost up to there.
+        t_cross : float or None
+            The crossing's time (None: no crossing within the step, or an
+            unguarded phase).
+        """
+        if not self.guarded(phase):
+            x_new, dq = self.advance(x, u, t, h, phase)
+            return x_new, dq, None
+        with np.errstate(all="ignore"):
+            if self.integrator == "rk4":
+                x_new, dq, hit = self._rk4_guarded(x, u, t, h, phase)
+            else:
+                x_new, dq, hit = self._dop853(x, u, t, h, phase, guard=True)
+        if not (np.isfinite(x_new).all() and np.isfinite(dq)):
+            raise PlantBlowup(f"the plant's state is not finite from t = {t:.6g} s in phase "
+                              f"'{self.names[phase]}'", phase=self.names[phase], time=t)
+        return x_new, dq, hit
+
+    def _rk4_guarded(self, x, u, t, h, phase):
+        x_new, dq = self._rk4(x, u, t, h, phase)
+        g0, g1 = self.guard(x, t, phase), self.guard(x_new, t + h, phase)
+        if not (g0 > 0.0 and g1 <= 0.0):
+            return x_new, dq, None
+        from scipy.optimize import brentq
+
+        # g along a fresh RK4 step of length s from the step's start: continuous
+        # in s, positive at 0 and not positive at h, so brentq brackets it.
+        s = brentq(lambda s: self.guard(self._rk4(x, u, t, s, phase)[0], t + s, phase),
+                   0.0, h, xtol=1e-14, rtol=1e-12)
+        x_hit, dq_hit = self._rk4(x, u, t, s, phase)
+        return x_hit, dq_hit, t + s
+
     def _rk4(self, x, u, t, h, phase):
         # The classical step of the joined system z = [x; q] (section 2).
         acc = np.zeros_like(x)
@@ -135,20 +215,32 @@ class Plant:
             lacc += RK4_W[s] * L
         return x + h / 6.0 * acc, h / 6.0 * lacc
 
-    def _dop853(self, x, u, t, h, phase):
+    def _dop853(self, x, u, t, h, phase, guard=False):
         from scipy.integrate import solve_ivp
 
         def fun(tau, z):
             f, L = self.rhs(z[:-1], u, tau, phase)
             return np.append(f, L)
 
+        events = None
+        if guard:
+            def event(tau, z):
+                return self.guard(z[:-1], tau, phase)
+            event.terminal, event.direction = True, -1  # g falls through zero: the phase ends
+            events = [event]
         sol = solve_ivp(fun, (t, t + h), np.append(x, 0.0), method="DOP853",
-                        rtol=RTOL, atol=ATOL)
-        if sol.status != 0:
+                        rtol=RTOL, atol=ATOL, events=events)
+        if sol.status not in (0, 1):
             bad = np.full_like(x, np.nan)
-            return bad, np.nan
+            return (bad, np.nan, None) if guard else (bad, np.nan)
         z = sol.y[:, -1]
-        return np.array(z[:-1]), float(z[-1])
+        if not guard:
+            return np.array(z[:-1]), float(z[-1])
+        hit = None
+        if sol.status == 1 and len(sol.t_events[0]):
+            hit = float(sol.t_events[0][0])
+            z = sol.y_events[0][0]
+        return np.array(z[:-1]), float(z[-1]), hit
 
     def point(self, x: np.ndarray, u: np.ndarray, t: float, phase: int) -> tuple[float, np.ndarray]:
         """(Φ_i, the point constraint's f) at the end of a phase (model parameters)."""
