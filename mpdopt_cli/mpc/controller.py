@@ -99,7 +99,11 @@ def restart(layout, *, x0: np.ndarray, t0: float, steps: list[int], durations: l
 def suffix_problem(problem, j: int):
     """The problem from phase ``j`` on (names kept, no fixed horizon)."""
     names = problem.phase_names
-    phases = [ph.model_copy(update={"name": names[i]})
+    # The suffix's first phase starts at the measured state: a reset there
+    # has already happened on the plant (and would be bad input on a first phase).
+    phases = [ph.model_copy(update={"name": names[i]} if i > j or
+                            getattr(ph, "reset", None) is None else
+                            {"name": names[i], "reset": None})
               for i, ph in enumerate(problem.phases) if i >= j]
     sub = problem.model_copy(update={"phases": phases, "horizon": None})
     sub.source = problem.source

@@ -85,6 +85,17 @@ class _Sim:
         self.t.append(t + h)
         self.xs.append(self.x.copy())
 
+    def step_guarded(self, u: np.ndarray, t: float, h: float, phase: int) -> float | None:
+        """As :meth:`step`, stopping at the phase's guard crossing (its time, or None)."""
+        self.x, dq, hit = self.plant.advance_guarded(self.x, u, t, h, phase)
+        self.q += dq
+        self.last_u = u
+        self.us.append(np.array(u, float))
+        self.phases.append(phase)
+        self.t.append(t + h if hit is None else hit)
+        self.xs.append(self.x.copy())
+        return hit
+
     def disturb(self, w: np.ndarray) -> None:
         self.x[:len(w)] += w
         self.xs[-1] = self.x.copy()
@@ -152,6 +163,10 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
     mpc = check_mpc(problem)
     if prep is None:
         prep = api.prepare(problem, backend=backend)
+    if any(getattr(ph, "guard", None) is not None for ph in problem.phases):
+        from .guarded import run_guarded
+        return run_guarded(problem, prep, seed=seed, max_iter=max_iter, progress=progress,
+                           replay=replay, timings=timings, started=started)
     seed = mpc.plant.seed if seed is None else int(seed)
     plan_grid = schedule(problem)
     plant = Plant(prep, problem)

@@ -99,6 +99,8 @@ class MpcResult:
     constraints: list[dict[str, Any]] | None = None
     constraint_state_bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     constraint_tol: float | None = None
+    #: The plant's guard crossings, seconds (None: the problem has no guard).
+    switch_times: list[float] | None = None
 
     @property
     def samples(self) -> int:
@@ -151,6 +153,8 @@ class MpcResult:
             **({"constraints": self.constraints} if self.constraints is not None else {}),
             **({"constraint_tol": self.constraint_tol}
                if self.constraint_tol is not None else {}),
+            **({"switch_times": [float(v) for v in self.switch_times]}
+               if self.switch_times is not None else {}),
             "solve_time_s": self.solve_time_stats(),
             "first_solve_s": float(self.first_solve_s),
             "deadline_misses": self.deadline_misses,

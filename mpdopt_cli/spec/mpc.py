@@ -156,21 +156,47 @@ def check_mpc(problem: Any) -> Mpc:
             if name not in names:
                 raise _unknown(kind, name, names, f"mpc.plant.{key}.{name}", file)
     plant_values(problem)  # every expression parses, every value is finite
+    guarded = False
     for i, ph in enumerate(problem.phases):
         if getattr(ph, "guard", None) is not None:
-            raise ProblemError("`mpdopt mpc` does not yet run guarded phases: the plant "
-                               "switches at fixed times only",
-                               file=file, path=f"phases[{i}].guard",
-                               hint="plan the guarded problem with `mpdopt solve`; for the "
-                                    "loop, replace the guard by the switch time it found")
+            # the plant ends the phase at its guard's crossing (section 7)
+            guarded = True
+            continue
         if ph.optimize_duration:
             raise ProblemError("`mpdopt mpc` runs on fixed phase durations; optimised "
                                "durations are not supported in the loop",
                                file=file, path=f"phases[{i}].optimize_duration",
                                hint="set optimize_duration = false (e.g. with --set) and "
                                     "the duration found by `mpdopt solve`")
-    _check_grid(problem, mpc)
+    if guarded:
+        _check_guarded(problem, mpc)
+    else:
+        _check_grid(problem, mpc)
     return mpc
+
+
+def _check_guarded(problem: Any, mpc: Mpc) -> None:
+    """What the closed loop of a guarded problem runs on (shrinking, no smoothing, no gains).
+
+    The plant's switches are its own, so no grid condition applies: the loop
+    samples every Ts and ends where the plant's last phase ends.
+    """
+    file = problem.source
+    if mpc.mode != "shrinking":
+        raise ProblemError("a problem with a guard runs in the loop in shrinking mode only "
+                           "(the horizon ends with the plant's last phase)",
+                           file=file, path="mpc.mode", hint='set mode = "shrinking"')
+    if mpc.duration is not None:
+        raise ProblemError("with a guard the loop ends where the plant's last phase ends; "
+                           "`duration` cannot be set", file=file, path="mpc.duration",
+                           hint="remove mpc.duration")
+    if mpc.feedback:
+        raise ProblemError("feedback gains are not applied across a guard's switch",
+                           file=file, path="mpc.feedback", hint="set feedback = false")
+    if problem.smoothing_enabled:
+        raise ProblemError("a problem with a guard runs in the loop without control "
+                           "smoothing", file=file, path="smoothing.enabled",
+                           hint="set smoothing.enabled = false")
 
 
 def _check_grid(problem: Any, mpc: Mpc) -> None:

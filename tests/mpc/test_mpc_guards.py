@@ -114,3 +114,99 @@ def test_an_unguarded_phase_runs_its_whole_step():
     x, _dq, hit = plant.advance_guarded(np.array([0.0, 3.0]), np.zeros(1), 0.5, 0.1, 1)
     assert hit is None
     np.testing.assert_allclose(x, [0.3 - G * 0.005, 3.0 - G * 0.1], atol=1e-10)
+
+
+def loop_text(integrator: str = "dop853", plant: str = "") -> str:
+    """The dropped ball steered to y = 0.5 m at 0.5 s after its bounce (soft end point)."""
+    return f'''name = "ball-target"
+states = ["y", "vy"]
+controls = ["uy"]
+[parameters]
+g = {G}
+e = {E}
+yt = 0.5
+[initial]
+y = {H}
+vy = 0
+[[phases]]
+name = "flight"
+duration = 0.45
+duration_bounds = [0.1, 1.0]
+steps = 10
+guard = "y"
+[phases.dynamics]
+y = "vy"
+vy = "uy - g"
+[phases.cost]
+Qu = 1.0
+[[phases]]
+name = "after-bounce"
+duration = 0.5
+steps = 10
+[phases.reset]
+vy = "-e*vy"
+[phases.dynamics]
+y = "vy"
+vy = "uy - g"
+[phases.cost]
+Qu = 1.0
+[phases.point_constraint]
+f = ["y - yt"]
+Q = 100.0
+[solver]
+method = "lbfgs"
+backend = "numpy"
+max_iter = 300
+[mpc]
+sample_time = 0.1
+max_iter = 30
+[mpc.plant]
+integrator = "{integrator}"
+{plant}
+'''
+
+
+def _problem(text: str):
+    folder = Path(tempfile.mkdtemp(prefix="mpdopt-mpc-guard-"))
+    path = folder / "ball.toml"
+    path.write_text(text, encoding="utf-8")
+    return load_problem(path)
+
+
+def test_closed_loop_through_a_bounce_beats_the_replay_under_a_mismatched_e(tmp_path):
+    import json
+
+    from mpdopt_cli.mpc import run_mpc, write_mpc_results
+    from mpc_problems import read_csv
+
+    # the plant bounces with e = 0.7, the model plans with 0.8: the replay of
+    # the first plan lands about 0.2 m short; re-planning after the bounce
+    # (from the plant's phase, at its measured rebound) corrects most of it
+    result = run_mpc(_problem(loop_text("dop853", "parameters = { e = 0.7 }")))
+    assert result.status == 0, result.message
+    assert len(result.switch_times) == 1
+    # the first plan's light braking delays the impact a little past free fall
+    assert math.sqrt(2 * H / G) - 0.01 < result.switch_times[0] < 0.5
+    (res,) = result.final_residuals
+    assert res["closed_loop"] < 0.5 * res["open_loop"]
+    assert result.closed_loop_cost < result.open_loop_cost
+    # the loop ends with the plant's last phase: 0.5 s after the plant's bounce
+    assert result.t[-1] == pytest.approx(result.switch_times[0] + 0.5, abs=1e-12)
+    write_mpc_results(result, tmp_path / "out", figures=False)
+    header, rows = read_csv(tmp_path / "out" / "closed_loop.csv")
+    phase = [r[header.index("phase")] for r in rows]
+    times = [float(r[header.index("t")]) for r in rows]
+    # the plant's own phase at every sample (not the plan's schedule)
+    assert phase == ["flight" if t < result.switch_times[0] else "after-bounce" for t in times]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["switch_times"] == pytest.approx(result.switch_times, abs=1e-12)
+
+
+def test_a_guard_in_receding_mode_is_bad_input():
+    from mpdopt_cli.errors import ProblemError
+    from mpdopt_cli.spec.mpc import check_mpc
+
+    text = loop_text().replace("max_iter = 30\n", 'max_iter = 30\nmode = "receding"\n')
+    with pytest.raises(ProblemError) as err:
+        check_mpc(_problem(text))
+    assert err.value.path == "mpc.mode"
