@@ -42,6 +42,8 @@ AXIS_HEIGHT_IN = 2.2
 HEAD_IN = 0.7
 TIME_LABEL = "t [s]"
 BOUNDARY_STYLE = {"color": "0.45", "linestyle": "--", "linewidth": 0.9}
+#: A switch that a guard triggered (section 7): dotted, darker, in the legend as "guard".
+GUARD_STYLE = {"color": "0.2", "linestyle": ":", "linewidth": 1.3}
 FIGURE_NAMES = ("cost.png", "states.png", "controls.png")
 CONSTRAINTS_FIGURE = "constraints.png"
 #: Bounds (states.png and constraints.png): red dashed lines.
@@ -116,6 +118,18 @@ def _switch_times(result: Result) -> list[float]:
     return [float(p.t_end) for p in result.phases[:-1] if math.isfinite(float(p.t_end))]
 
 
+def _guard_ends(result: Result) -> set[float]:
+    """The switch times of :func:`_switch_times` that end a guarded phase."""
+    spec = getattr(result, "problem_spec", None)
+    phases = getattr(spec, "phases", None) or []
+    out = set()
+    for i, p in enumerate(result.phases[:-1]):
+        if i < len(phases) and getattr(phases[i], "guard", None) is not None \
+                and math.isfinite(float(p.t_end)):
+            out.add(float(p.t_end))
+    return out
+
+
 def _same_phases(runs: Sequence[Run]) -> bool:
     first = runs[0][1].phases
     for _, res in runs[1:]:
@@ -160,19 +174,30 @@ def _phase_names(fig: Figure, ax: Axes, result: Result) -> None:
 def _mark_phases(fig: Figure, axes: Sequence[Axes], runs: Sequence[Run]) -> None:
     """Dashed lines at every interior switch time; phase names on the top axis."""
     if _same_phases(runs):
-        for ax in axes:
+        guards = _guard_ends(runs[0][1])
+        for k, ax in enumerate(axes):
             for ts in _switch_times(runs[0][1]):
-                ax.axvline(ts, **BOUNDARY_STYLE)
+                if ts in guards:
+                    ax.axvline(ts, **GUARD_STYLE, label="guard" if k == 0 else None)
+                else:
+                    ax.axvline(ts, **BOUNDARY_STYLE)
+        if guards and len(runs) == 1:  # several runs: the figure's legend has the entry
+            axes[0].legend(loc="best", fontsize=8, framealpha=0.8)
         # Names go on the first axis after its limits are final (they are
         # placed in data coordinates).
         axes[0].set_xlim(*_time_range(runs))
         _phase_names(fig, axes[0], runs[0][1])
         return
+    labelled = False
     for j, (_, res) in enumerate(runs):
+        guards = _guard_ends(res)
         for ax in axes:
             for ts in _switch_times(res):
-                ax.axvline(ts, color=_color(j), linestyle="--", linewidth=0.8,
-                           alpha=0.6)
+                guard = ts in guards
+                ax.axvline(ts, color=_color(j), linestyle=":" if guard else "--",
+                           linewidth=0.8, alpha=0.6,
+                           label="guard" if guard and not labelled else None)
+                labelled = labelled or guard
 
 
 def _time_range(runs: Sequence[Run]) -> tuple[float, float]:

@@ -210,3 +210,21 @@ def test_a_guard_in_receding_mode_is_bad_input():
     with pytest.raises(ProblemError) as err:
         check_mpc(_problem(text))
     assert err.value.path == "mpc.mode"
+
+
+def test_states_and_controls_figures_mark_the_guarded_switch(tmp_path, monkeypatch):
+    from mpdopt_cli.report import figures
+
+    result = api.solve(_problem(loop_text()))
+    switch = result.phases[0].t_end
+    drawn = []
+    monkeypatch.setattr(figures, "save_figure", lambda fig, path: drawn.append(fig) or path)
+    figures.draw_states([(None, result)], tmp_path / "states.png")
+    figures.draw_controls([(None, result)], tmp_path / "controls.png")
+    for fig in drawn:
+        for ax in fig.axes:
+            dotted = [ln for ln in ax.get_lines() if ln.get_linestyle() == ":"]
+            # one dotted line at the guard's switch on every axis
+            assert [ln.get_xdata()[0] for ln in dotted] == [switch]
+        legend = fig.axes[0].get_legend()
+        assert legend is not None and [t.get_text() for t in legend.get_texts()] == ["guard"]
