@@ -25,6 +25,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/startup.py
 	$(BIN)/python bench/constraints.py
+	$(BIN)/python bench/mpc.py
 	$(BIN)/python bench/robustness.py --variants 20
 
 schema: $(STAMP)
