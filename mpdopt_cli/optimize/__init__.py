@@ -7,10 +7,9 @@ searches are chosen by name from :data:`METHODS` and :data:`LINE_SEARCHES`.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 from ..errors import ProblemError
-from .base import OPTIONS, OUTCOMES, STOPS, Method, StopRule, run
+from .base import OPTIONS, OUTCOMES, STOPS, Method, OptimizeResult, StopRule, run
 from .bounds import Box
 from .cg import ConjugateGradient
 from .lbfgs import LBFGS

@@ -55,11 +55,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 from ..backends.riccati import shifted_newton_step
 from ..errors import ProblemError
-from .base import StopRule, outcome
+from .base import OptimizeResult, StopRule, outcome
 from .bounds import Box
 
 #: Inertia correction δ: first trial, smallest and largest (Ipopt's defaults).

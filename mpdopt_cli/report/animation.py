@@ -16,23 +16,24 @@ cover).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 import sympy
-from PIL import Image
-from matplotlib.animation import FuncAnimation, PillowWriter
-from matplotlib.artist import Artist
-from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.patches import Circle
 
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.result import Result
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+# matplotlib and PIL are imported by the drawing code only: checking the
+# animation table (``plan_animation``, run by ``mpdopt check``) needs neither.
 
 ANIMATION_NAME = "animation.gif"
 ROOT = "output.animation"
@@ -284,18 +285,6 @@ def _phase_at(result: Result, tf: float) -> str:
     return result.phases[-1].name if result.phases else ""
 
 
-class _Backdrop(Artist):
-    """Pastes a picture of the still parts of the figure (an Agg blit)."""
-
-    def __init__(self, region: Any) -> None:
-        super().__init__()
-        self._region = region
-        self.set_zorder(-10)  # before the axes and everything in them
-
-    def draw(self, renderer: Any) -> None:
-        renderer.restore_region(self._region)
-
-
 def _freeze_background(fig: Figure, ax: Axes) -> None:
     """Render the still parts once and paste that picture on every frame.
 
@@ -310,27 +299,48 @@ def _freeze_background(fig: Figure, ax: Axes) -> None:
     for artist in (fig.patch, ax.patch, ax.xaxis, ax.yaxis, ax.title,
                    *ax.spines.values(), *ax.lines, *ax.texts):
         artist.set_visible(False)
-    fig.add_artist(_Backdrop(region))
+    fig.add_artist(_drawing_classes()[0](region))
 
 
-class _GifWriter(PillowWriter):
-    """PillowWriter that maps every frame onto the first frame's palette.
+@functools.cache
+def _drawing_classes() -> tuple[type, type]:
+    """The backdrop artist and the GIF writer, built on first use (they subclass
+    matplotlib's classes)."""
+    from matplotlib.animation import PillowWriter
+    from matplotlib.artist import Artist
+    from PIL import Image
 
-    The frames share their colours (a still backdrop and a few moving
-    artists), so one palette serves all of them; quantising each frame on
-    its own would be most of the cost of writing the GIF.
-    """
+    class _Backdrop(Artist):
+        """Pastes a picture of the still parts of the figure (an Agg blit)."""
 
-    def setup(self, fig: Figure, outfile: Any, dpi: float | None = None) -> None:
-        super().setup(fig, outfile, dpi=dpi)
-        self._palette: Image.Image | None = None
+        def __init__(self, region: Any) -> None:
+            super().__init__()
+            self._region = region
+            self.set_zorder(-10)  # before the axes and everything in them
 
-    def grab_frame(self, **savefig_kwargs: Any) -> None:
-        super().grab_frame(**savefig_kwargs)
-        frame = self._frames[-1].convert("RGB")
-        if self._palette is None:
-            self._palette = frame.quantize(colors=256, method=Image.Quantize.FASTOCTREE)
-        self._frames[-1] = frame.quantize(palette=self._palette, dither=Image.Dither.NONE)
+        def draw(self, renderer: Any) -> None:
+            renderer.restore_region(self._region)
+
+    class _GifWriter(PillowWriter):
+        """PillowWriter that maps every frame onto the first frame's palette.
+
+        The frames share their colours (a still backdrop and a few moving
+        artists), so one palette serves all of them; quantising each frame on
+        its own would be most of the cost of writing the GIF.
+        """
+
+        def setup(self, fig: Figure, outfile: Any, dpi: float | None = None) -> None:
+            super().setup(fig, outfile, dpi=dpi)
+            self._palette: Image.Image | None = None
+
+        def grab_frame(self, **savefig_kwargs: Any) -> None:
+            super().grab_frame(**savefig_kwargs)
+            frame = self._frames[-1].convert("RGB")
+            if self._palette is None:
+                self._palette = frame.quantize(colors=256, method=Image.Quantize.FASTOCTREE)
+            self._frames[-1] = frame.quantize(palette=self._palette, dither=Image.Dither.NONE)
+
+    return _Backdrop, _GifWriter
 
 
 def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
@@ -356,6 +366,11 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
     ProblemError
         A mistake in the table, with its key path.
     """
+    from matplotlib.animation import FuncAnimation
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle
+
     plan = plan_animation(spec_animation, list(result.state_names), result.parameters,
                           file=result.source)
     t = np.asarray(result.t, dtype=float).reshape(-1)
@@ -408,5 +423,5 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
 
     anim = FuncAnimation(fig, update, frames=len(tf), blit=False, repeat=False,
                          cache_frame_data=False)
-    anim.save(str(path), writer=_GifWriter(fps=min(plan.fps, MAX_PLAYBACK_FPS)), dpi=DPI)
+    anim.save(str(path), writer=_drawing_classes()[1](fps=min(plan.fps, MAX_PLAYBACK_FPS)), dpi=DPI)
     return len(tf)

@@ -36,7 +36,6 @@ from mpdopt_cli.report.animation import ANIMATION_NAME, render_animation
 from mpdopt_cli.report.csv import (CONSTRAINTS_NAME, TRAJECTORY_NAME, has_constraints,
                                    read_constraints, read_trajectory, write_constraints,
                                    write_trajectory)
-from mpdopt_cli.report.figures import draw_figures
 from mpdopt_cli.report.summary import SUMMARY_NAME, read_summary, write_summary
 from mpdopt_cli.result import PhaseResult, Result
 
@@ -57,6 +56,17 @@ _SIBLING = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?:(?P<pid>\d+)-)?[0-9a-f]{
 _STALE_S = 600.0
 
 ReportWarning = Callable[[str], None]
+
+
+def draw_figures(pairs: Sequence[Any], folder: Path) -> list[Path]:
+    """:func:`mpdopt_cli.report.figures.draw_figures`, imported on first use.
+
+    That module loads matplotlib; checking a results folder
+    (:func:`check_results_folder`, run by ``mpdopt check``) needs none of it.
+    """
+    from mpdopt_cli.report.figures import draw_figures as draw
+
+    return draw(pairs, folder)
 
 
 def _animation_table(result: Result) -> Any:

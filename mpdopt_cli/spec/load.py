@@ -7,21 +7,24 @@ file and the key path; pydantic's ``ValidationError`` never leaves this module.
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import stat
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import yaml
 from pydantic import BaseModel, ValidationError
 
 from ..errors import ProblemError
 from .matrices import show_value
 from .models import Problem, did_you_mean
 from .overrides import apply_overrides
+
+if TYPE_CHECKING:
+    import yaml
 
 SUFFIXES = (".toml", ".yaml", ".yml")
 
@@ -117,8 +120,10 @@ def read_file(path: str | Path) -> dict[str, Any]:
                 # The message already ends in "(at line L, column C)".
                 raise ProblemError(f"TOML syntax error: {exc}", file=path) from None
         else:
+            import yaml
+
             try:
-                data = yaml.load(text, Loader=_YamlLoader)  # noqa: S506 - a SafeLoader
+                data = yaml.load(text, Loader=_yaml()[1])  # noqa: S506 - a SafeLoader
             except yaml.YAMLError as exc:
                 raise ProblemError(_yaml_message(exc), file=path) from None
     except RecursionError:
@@ -356,55 +361,64 @@ def find_model(annotation: Any) -> type[BaseModel] | None:
 
 # --- YAML -------------------------------------------------------------------------
 
-class _YamlLimit(yaml.MarkedYAMLError):
-    """A YAML document that is well-formed but beyond what a problem file may cost."""
+@functools.cache
+def _yaml() -> tuple[type, type]:
+    """The YAML error and loader classes, built on first use.
 
+    PyYAML is imported only when a YAML file is read: a TOML file, and every
+    command that reads no file, start without it.
+    """
+    import yaml
 
-class _YamlLoader(yaml.SafeLoader):
-    """SafeLoader that reads ``1e-3`` as a number (YAML 1.2), refuses duplicate keys
-    and refuses a document whose aliases expand to more than MAX_YAML_NODES values."""
+    class _YamlLimit(yaml.MarkedYAMLError):
+        """A YAML document that is well-formed but beyond what a problem file may cost."""
 
-    _depth = 0
+    class _YamlLoader(yaml.SafeLoader):
+        """SafeLoader that reads ``1e-3`` as a number (YAML 1.2), refuses duplicate keys
+        and refuses a document whose aliases expand to more than MAX_YAML_NODES values."""
 
-    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
-        # Refused as soon as the parser gets there: the scanner's cost grows
-        # with the square of the depth, so a 3,000-deep file took seconds.
-        self._depth += 1
-        try:
-            if self._depth > MAX_NESTING + 1:
-                raise _YamlLimit(
-                    None, None, f"the file is nested too deeply (tables and lists at most "
-                    f"{MAX_NESTING} levels deep)", self.peek_event().start_mark)
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
+        _depth = 0
 
-    def compose_document(self) -> yaml.Node | None:
-        node = super().compose_document()
-        if node is not None:
-            _expanded_size(node)
-        return node
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
+        def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+            # Refused as soon as the parser gets there: the scanner's cost grows
+            # with the square of the depth, so a 3,000-deep file took seconds.
+            self._depth += 1
             try:
-                duplicate = key in seen
-                seen.add(key)
-            except TypeError:  # an unhashable key: the base class reports it
-                continue
-            if duplicate:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"duplicate key '{key}'", key_node.start_mark)
-        return super().construct_mapping(node, deep=deep)
+                if self._depth > MAX_NESTING + 1:
+                    raise _YamlLimit(
+                        None, None, f"the file is nested too deeply (tables and lists at most "
+                        f"{MAX_NESTING} levels deep)", self.peek_event().start_mark)
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
 
+        def compose_document(self) -> yaml.Node | None:
+            node = super().compose_document()
+            if node is not None:
+                _expanded_size(node)
+            return node
 
-# YAML 1.1 (PyYAML) wants a dot in a float ("1.0e-3"); users write "1e-3".
-_YamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
+        def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    duplicate = key in seen
+                    seen.add(key)
+                except TypeError:  # an unhashable key: the base class reports it
+                    continue
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key '{key}'", key_node.start_mark)
+            return super().construct_mapping(node, deep=deep)
+
+    # YAML 1.1 (PyYAML) wants a dot in a float ("1.0e-3"); users write "1e-3".
+    _YamlLoader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+        list("-+0123456789"))
+
+    return _YamlLimit, _YamlLoader
 
 
 def _expanded_size(root: yaml.Node) -> int:
@@ -414,6 +428,9 @@ def _expanded_size(root: yaml.Node) -> int:
     is counted once (memoised) and the walk costs the size of the file, not
     of its expansion.  A node that contains itself (``&a [*a]``) is refused.
     """
+    import yaml
+
+    limit = _yaml()[0]
     sizes: dict[int, int] = {}
     open_nodes: set[int] = set()
     stack: list[tuple[yaml.Node, bool]] = [(root, False)]
@@ -431,21 +448,21 @@ def _expanded_size(root: yaml.Node) -> int:
             open_nodes.discard(key)
             sizes[key] = 1 + sum(sizes[id(c)] for c in children)
             if sizes[key] > MAX_YAML_NODES:
-                raise _YamlLimit(
+                raise limit(
                     None, None, f"the aliases of this document expand to more than "
                     f"{MAX_YAML_NODES} values", node.start_mark)
             continue
         if key in sizes:
             continue
         if key in open_nodes:
-            raise _YamlLimit(
+            raise limit(
                 None, None, "an alias refers to a table or list that contains it",
                 node.start_mark)
         open_nodes.add(key)
         stack.append((node, True))
         for child in children:
             if id(child) in open_nodes:
-                raise _YamlLimit(
+                raise limit(
                     None, None, "an alias refers to a table or list that contains it",
                     child.start_mark)
             if id(child) not in sizes:
@@ -456,7 +473,7 @@ def _expanded_size(root: yaml.Node) -> int:
 def _yaml_message(exc: yaml.YAMLError) -> str:
     mark = getattr(exc, "problem_mark", None)
     problem = getattr(exc, "problem", None) or str(exc)
-    if isinstance(exc, _YamlLimit):
+    if isinstance(exc, _yaml()[0]):
         return f"{problem} (at line {mark.line + 1}, column {mark.column + 1})"
     if mark is not None:
         return f"YAML syntax error at line {mark.line + 1}, column {mark.column + 1}: {problem}"

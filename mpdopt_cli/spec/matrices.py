@@ -10,12 +10,19 @@ from __future__ import annotations
 
 import math
 import numbers
+import sys
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from ..errors import ProblemError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+# numpy is imported where a matrix is built, not here: reading and checking a
+# file's form (``mpdopt schema``, the file's models) needs none.  Until some
+# module has imported numpy no value can be a numpy object, so the type tests
+# below look numpy up in sys.modules rather than import it.
 
 #: Relative tolerance of the symmetry test of a full matrix.
 SYMMETRY_RTOL = 1e-12
@@ -42,7 +49,12 @@ def show_value(value: Any) -> str:
 
 def is_number(value: Any) -> bool:
     """True for an int or float (numpy scalars included), False for a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    if isinstance(value, bool):
+        return False
+    np = sys.modules.get("numpy")
+    if np is not None and isinstance(value, np.bool_):
+        return False
+    return isinstance(value, numbers.Real)
 
 
 def normalize_matrix_spec(value: Any) -> float | list[float] | list[list[float]]:
@@ -64,7 +76,8 @@ def normalize_matrix_spec(value: Any) -> float | list[float] | list[list[float]]
         With a path relative to the weight (``"[1]"`` or ``"[0][2]"``) when an
         entry is not a finite number or the nesting is wrong.
     """
-    if isinstance(value, np.ndarray):
+    np = sys.modules.get("numpy")
+    if np is not None and isinstance(value, np.ndarray):
         value = value.tolist()
     if is_number(value):
         return _finite(value, "")
@@ -122,6 +135,8 @@ def as_matrix(spec: Any, size: int, *, path: str, file: str | Path | None = None
         ``-1e-12 * max|eig|`` count as zero; a definite matrix needs every
         eigenvalue above ``1e-12 * max|eig|``.
     """
+    import numpy as np
+
     try:
         value = normalize_matrix_spec(spec)
     except ProblemError as exc:
@@ -156,6 +171,8 @@ def as_matrix(spec: Any, size: int, *, path: str, file: str | Path | None = None
 
 def _check_full(a: np.ndarray, sign: str, definite: bool, path: str,
                 file: str | Path | None) -> np.ndarray:
+    import numpy as np
+
     scale = float(np.max(np.abs(a))) if a.size else 0.0
     diff = np.abs(a - a.T)
     if a.size and np.max(diff) > SYMMETRY_RTOL * scale:

@@ -65,8 +65,8 @@ def test_commands_that_never_solve_import_no_numba_or_matplotlib(tmp_path, args)
     code, modules, err = imported_by(tmp_path, *args)
     assert code in (0, None), err
     assert heavy(modules) == []
-    if args[0] != "schema":  # help and version need no numeric library at all
-        assert [m for m in ("numpy", "sympy", "scipy") if m in modules] == []
+    # none needs a numeric library (the schema is built from the file's models)
+    assert [m for m in ("numpy", "sympy", "scipy", "yaml") if m in modules] == []
 
 
 def test_check_compiles_nothing_with_numba(tmp_path):
@@ -81,12 +81,42 @@ def test_check_compiles_nothing_with_numba(tmp_path):
     assert not (tmp_path / "results").exists()  # check writes no results folder
 
 
-@pytest.mark.xfail(strict=True, reason="report/animation.py and report/folder.py import "
-                   "matplotlib at module level; check needs their validators only")
 def test_check_of_a_file_with_an_animation_imports_no_matplotlib(tmp_path):
     code, modules, err = imported_by(tmp_path, "check", str(CARTPOLE))
     assert code in (0, None), err
     assert heavy(modules) == []
+    assert "PIL" not in modules and "yaml" not in modules  # a TOML file: no YAML parser
+
+
+def test_the_solve_commands_modules_import_no_scipy_optimizers_or_matplotlib():
+    # matplotlib is loaded when the figures are drawn, scipy.optimize never.
+    code = ("import sys; import mpdopt_cli.commands.solve, mpdopt_cli.api, "
+            "mpdopt_cli.optimize.ddp; print(sorted(m for m in ('scipy.optimize', "
+            "'matplotlib', 'PIL') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, check=True)
+    assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+
+
+def test_the_result_of_a_minimisation_prints_and_behaves_like_scipys():
+    # A local class (importing scipy.optimize costs most of a cached solve's
+    # start-up); compared against scipy's own, which the tests may import.
+    import numpy as np
+    from scipy.optimize import OptimizeResult as Scipy
+
+    from mpdopt_cli.optimize import OptimizeResult
+
+    fields = dict(x=np.linspace(0.0, 1.0, 30), fun=1.5, jac=np.array([np.inf, -np.inf, np.nan]),
+                  nit=3, message="converged", success=True, status=0, slack=1.0,
+                  gains=[np.zeros((2, 1, 2))], extra={"zz": 1, "fun": 2.0, "con": 3})
+    ours = OptimizeResult(fields)
+    assert isinstance(ours, dict) and ours.nit == 3 and ours["fun"] == 1.5
+    assert repr(ours) == repr(Scipy(fields)) and repr(OptimizeResult()) == "OptimizeResult()"
+    ours.step = 0.5
+    assert ours["step"] == 0.5 and dir(ours) == sorted(ours)
+    del ours.step
+    with pytest.raises(AttributeError, match="step"):
+        ours.step  # noqa: B018
 
 
 # --- check refuses what solve refuses, with the same message -----------------------
