@@ -23,7 +23,20 @@ from mpdopt_cli.spec import load_problem, problem_from_dict
 from mpdopt_cli.spec.load import MAX_FILE_BYTES, MAX_NESTING, MAX_YAML_NODES
 from mpdopt_cli.spec.models import (MAX_FRAMES, MAX_TRAJECTORY_BYTES, trajectory_bytes)
 
-from conftest import MINIMAL_TOML, MINIMAL_YAML
+
+def _spec_conftest():
+    # Loaded by its path: "conftest" names several modules in a session, and
+    # which one an import finds depends on the order the folders ran in.
+    import importlib.util
+    path = Path(__file__).with_name("conftest.py")
+    spec = importlib.util.spec_from_file_location("tests_spec_conftest", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_SPEC = _spec_conftest()
+MINIMAL_TOML, MINIMAL_YAML = _SPEC.MINIMAL_TOML, _SPEC.MINIMAL_YAML
 
 
 def refused(path, overrides=(), *, seconds=5.0):
