@@ -513,6 +513,37 @@ def _read_constraints(result: Result, data: dict[str, Any], folder: Path) -> Non
     result.constraint_state_bounds = {
         e["state"]: (e["lower"], e["upper"]) for e in entries if e.get("state")}
     result.penalty_capped = bool(data.get("penalty_capped", False))
+    result.constraint_state = _constraint_state(data.get("constraint_state"), entries)
+
+
+def _constraint_state(saved: Any, entries: list[dict[str, Any]]):
+    """The augmented Lagrangian's end state, for a warm start from a folder.
+
+    The multipliers come from ``constraints.csv`` (J per unit of g, per
+    node), the scales and penalties from ``summary.json``; None when either
+    is missing or does not match (a warm start then starts the multipliers
+    from zero, as a cold solve does).
+    """
+    if not isinstance(saved, dict) or not entries:
+        return None
+    from ..constraints.nodes import Multipliers
+    try:
+        names = [str(n) for n in saved["names"]]
+        scale, penalty, start = (np.asarray(saved[key], float)
+                                 for key in ("scale", "penalty", "start"))
+        if not (len(names) == len(entries) == len(scale) == len(penalty) == len(start)):
+            return None
+        # the outer loop names each constraint "<phase>/<name>" (a state
+        # bound has one entry per phase under one name)
+        if [f'{e["phase"]}/{e["name"]}' for e in entries] != names:
+            return None
+        lam = [np.asarray(e["multiplier"], float) * s for e, s in zip(entries, scale)]
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not all(np.isfinite(x).all() for x in [scale, penalty, start, *lam]) \
+            or (scale <= 0).any() or (penalty <= 0).any():
+        return None
+    return Multipliers(scale, penalty, start, lam, names)
 
 
 def _labels(folders: Sequence[Path], results: Sequence[Result]) -> list[str]:

@@ -132,6 +132,17 @@ def constraint_summary(result: Result) -> dict[str, Any]:
     outer = getattr(result, "outer_iterations", None)
     if outer is not None:
         data["outer_iterations"] = int(outer)
+    state = getattr(result, "constraint_state", None)
+    if state is not None and len(state.names) == len(entries):
+        # What a warm start from this folder (--init) needs besides the
+        # multipliers, which constraints.csv holds per node: the scales and
+        # penalties the outer loop ended with, constraint by constraint in
+        # the order of `constraints`.
+        data["constraint_state"] = {
+            "names": list(state.names),
+            "scale": [float(v) for v in state.scale],
+            "penalty": [float(v) for v in state.penalty],
+            "start": [float(v) for v in state.start]}
     return data
 
 

@@ -57,6 +57,29 @@ def test_warm_start_reuses_multipliers():
     assert abs(again.cost - first.cost) < 1e-9
 
 
+def test_warm_start_from_a_results_folder_reuses_multipliers(tmp_path):
+    """`--init DIR`: the multipliers come back from constraints.csv and the
+    scales and penalties from summary.json, so the warm start is as good as
+    the API's; with a state bound (many nodes) and a hard end point."""
+    from mpdopt_cli import read_results, write_results
+    spec = double_integrator("lbfgs")
+    spec["state_bounds"] = {"v": [-np.inf, 1.6]}
+    prep = api.prepare(problem_from_dict(spec))
+    first = api.solve(prep)
+    assert first.success, first.message
+    write_results(first, tmp_path / "run", figures=False)
+    back = read_results(tmp_path / "run")
+    state, saved = first.constraint_state, back.constraint_state
+    assert saved is not None and saved.names == state.names
+    for a, b in zip(saved.lam, state.lam):
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-300)
+    assert np.array_equal(saved.penalty, state.penalty)
+    again = api.solve(prep, init=back)
+    assert again.success, again.message
+    assert again.outer_iterations == 1 and again.nit <= 2
+    assert abs(again.cost - first.cost) < 1e-9
+
+
 def test_restarted_layout_gets_the_constraints_on_its_grid():
     """A layout from Layout.restart (other steps, start state and time) is solved with
     the constraints on its own nodes: the terminal equality holds from there too."""
