@@ -20,31 +20,9 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, PlainValidato
                       model_validator)
 
 from ..errors import ProblemError
+from .expr import _EXPR_SCHEMA, _NUMBER_SCHEMA, Expr, _check_expr
 from .matrices import is_number, normalize_matrix_spec, show_value
 from .mpc import Mpc
-
-
-def _check_expr(value: Any) -> float | int | str:
-    # bool is an int in Python, but `true` is not an expression.
-    if isinstance(value, numbers.Integral) and is_number(value):
-        return int(value)
-    if is_number(value):
-        x = float(value)
-        if not math.isfinite(x):
-            raise ProblemError(f"expected a finite number or an expression string, got {x!r}")
-        return x
-    if isinstance(value, str):
-        if not value.strip():
-            raise ProblemError("an expression may not be empty")
-        return value
-    raise ProblemError(f"expected a number or an expression string, got {show_value(value)}")
-
-
-_NUMBER_SCHEMA = {"type": "number"}
-_EXPR_SCHEMA = {"anyOf": [_NUMBER_SCHEMA, {"type": "string"}]}
-
-#: A number or a string of Python-style arithmetic (never executed).
-Expr = Annotated[float | int | str, PlainValidator(_check_expr), WithJsonSchema(_EXPR_SCHEMA)]
 
 
 def _check_bound(value: Any) -> float | int | str:

@@ -12,13 +12,12 @@ that the sample time fits the phases' step grids), raising
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema
+from pydantic import BaseModel, ConfigDict, Field
 
 from ..errors import ProblemError
-from .matrices import is_number, show_value
+from .expr import Expr
 
 #: Relative slack of "a whole number of steps" (durations are decimals in a file).
 WHOLE_TOL = 1e-9
@@ -26,24 +25,6 @@ WHOLE_TOL = 1e-9
 MAX_SAMPLES = 1_000_000
 
 
-def _check_expr(value: Any) -> float | int | str:
-    if isinstance(value, numbers.Integral) and is_number(value):
-        return int(value)
-    if is_number(value):
-        x = float(value)
-        if not math.isfinite(x):
-            raise ProblemError(f"expected a finite number or an expression string, got {x!r}")
-        return x
-    if isinstance(value, str):
-        if not value.strip():
-            raise ProblemError("an expression may not be empty")
-        return value
-    raise ProblemError(f"expected a number or an expression string, got {show_value(value)}")
-
-
-#: A number or a string of Python-style arithmetic (never executed).
-Expr = Annotated[float | int | str, PlainValidator(_check_expr),
-                 WithJsonSchema({"anyOf": [{"type": "number"}, {"type": "string"}]})]
 #: A standard deviation: a finite number >= 0.
 Sigma = Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)]
 
