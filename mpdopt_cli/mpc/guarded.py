@@ -258,13 +258,8 @@ def run_guarded(problem, prep, *, seed, max_iter, progress, replay, timings,
             open_cost = float(open_sim.cost()) if ost.done else float("inf")
         except (PlantBlowup, KeyboardInterrupt):
             open_cost = float("inf")
-    residuals = []
-    for j, ph in enumerate(prep.compiled.phases):
-        if ph.n_residual == 0 or (j not in sim.residuals and
-                                  (open_sim is None or j not in open_sim.residuals)):
-            continue
-        residuals.append({"phase": names[j], "closed_loop": sim.residuals.get(j),
-                          "open_loop": None if open_sim is None else open_sim.residuals.get(j)})
+    from .loop import _plan_trajectory, final_residuals
+    residuals = final_residuals(prep, names, sim, open_sim)
     m_user = len(sym.control_names)
     u_user = np.array(rows_u, float)
     v_rows = None
@@ -272,7 +267,6 @@ def run_guarded(problem, prep, *, seed, max_iter, progress, replay, timings,
         v_rows = u_user
     u_user = u_user.reshape(len(rows_t), -1)[:, :m_user] if u_user.size else \
         np.zeros((len(rows_t), m_user))
-    from .loop import _plan_trajectory
     result = MpcResult(
         problem=sym.name, success=status == 0, status=status, message=message,
         mode=mpc.mode, sample_time=Ts, seed=seed, state_names=list(sym.state_names),

@@ -263,13 +263,7 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
     if replay and first is not None:
         open_sim, open_cost = _replay(plant, sym.smoothing, first, plan_grid[:done], process,
                                       ends_phase, Ts, mpc.mode)
-    residuals = []
-    for j, ph in enumerate(prep.compiled.phases):
-        if ph.n_residual == 0 or (j not in sim.residuals and
-                                  (open_sim is None or j not in open_sim.residuals)):
-            continue
-        residuals.append({"phase": names[j], "closed_loop": sim.residuals.get(j),
-                          "open_loop": None if open_sim is None else open_sim.residuals.get(j)})
+    residuals = final_residuals(prep, names, sim, open_sim)
 
     m_user = len(sym.control_names)
     u_user = np.array(rows_u, float).reshape(len(rows_t), m_user)
@@ -414,3 +408,16 @@ def _phase_results(problem, result: MpcResult):
         out = [PhaseResult(name=out[0].name, t_start=0.0, t_end=float(result.t[-1]),
                            steps=problem.phases[0].steps)]
     return out
+
+
+def final_residuals(prep, names: list[str], sim, open_sim) -> list[dict]:
+    """Each point constraint's |f| at its phase end, closed loop and replay
+    (phases neither run reached are left out)."""
+    residuals = []
+    for j, ph in enumerate(prep.compiled.phases):
+        if ph.n_residual == 0 or (j not in sim.residuals and
+                                  (open_sim is None or j not in open_sim.residuals)):
+            continue
+        residuals.append({"phase": names[j], "closed_loop": sim.residuals.get(j),
+                          "open_loop": None if open_sim is None else open_sim.residuals.get(j)})
+    return residuals
