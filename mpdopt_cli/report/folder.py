@@ -69,7 +69,7 @@ def draw_figures(pairs: Sequence[Any], folder: Path) -> list[Path]:
     return draw(pairs, folder)
 
 
-def _animation_table(result: Result) -> Any:
+def animation_table(result: Result) -> Any:
     """The problem's ``[output.animation]`` table, or None when it has none."""
     spec = result.problem_spec
     if spec is None:
@@ -261,8 +261,37 @@ def held_signals() -> Iterator[None]:
         os.kill(os.getpid(), caught[0])
 
 
-def _draw(what: str, draw: Callable[[], Any], errors: list[str],
-          on_warning: ReportWarning | None) -> None:
+@contextmanager
+def staged_folder(folder: Path) -> Iterator[Path]:
+    """Write a results folder out of sight, then put it in place in one rename.
+
+    Yields a new temporary sibling of ``folder`` to write into; when the
+    block ends normally the sibling replaces ``folder`` (an existing folder
+    is moved aside and removed only after the rename); when it raises, the
+    sibling is removed and ``folder`` is left as it was.  SIGINT and SIGTERM
+    are held meanwhile (:func:`held_signals`), and siblings that a killed
+    write left behind are removed first.
+
+    Parameters
+    ----------
+    folder : Path
+        The checked destination (:func:`check_results_folder`).
+    """
+    with held_signals():
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        _clean_stale_siblings(folder)
+        tmp = folder.with_name(f".{folder.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+        tmp.mkdir()
+        try:
+            yield tmp
+            _swap_into_place(tmp, folder)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+
+
+def draw_or_record(what: str, draw: Callable[[], Any], errors: list[str],
+                   on_warning: ReportWarning | None) -> None:
     """Draw one figure; a failure is recorded, not raised (the data matter more)."""
     try:
         draw()
@@ -319,33 +348,24 @@ def write_results(result: Result, folder: str | Path, *, figures: bool = True,
     """
     start = time.perf_counter()
     folder = check_results_folder(folder)
-    with held_signals():
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        _clean_stale_siblings(folder)
-        tmp = folder.with_name(f".{folder.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-        tmp.mkdir()
-        try:
-            write_trajectory(result, tmp / TRAJECTORY_NAME)
-            if has_constraints(result):
-                write_constraints(result, tmp / CONSTRAINTS_NAME)
-            errors: list[str] = []
-            if figures:
-                _draw("the figures", lambda: draw_figures([(None, result)], tmp), errors,
-                      on_warning)
-            table = _animation_table(result) if animation else None
-            if table is not None:
-                _draw(ANIMATION_NAME, lambda: render_animation(result, table,
-                                                               tmp / ANIMATION_NAME),
-                      errors, on_warning)
-            result.report_errors = errors
-            result.timings["write_s"] = time.perf_counter() - start
-            if started is not None:
-                result.wall_time_s = time.perf_counter() - started
-            write_summary(result, tmp / SUMMARY_NAME)
-            _swap_into_place(tmp, folder)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
+    with staged_folder(folder) as tmp:
+        write_trajectory(result, tmp / TRAJECTORY_NAME)
+        if has_constraints(result):
+            write_constraints(result, tmp / CONSTRAINTS_NAME)
+        errors: list[str] = []
+        if figures:
+            draw_or_record("the figures", lambda: draw_figures([(None, result)], tmp), errors,
+                           on_warning)
+        table = animation_table(result) if animation else None
+        if table is not None:
+            draw_or_record(ANIMATION_NAME, lambda: render_animation(result, table,
+                                                                    tmp / ANIMATION_NAME),
+                           errors, on_warning)
+        result.report_errors = errors
+        result.timings["write_s"] = time.perf_counter() - start
+        if started is not None:
+            result.wall_time_s = time.perf_counter() - started
+        write_summary(result, tmp / SUMMARY_NAME)
     return folder
 
 
@@ -588,3 +608,8 @@ def plot_folders(folders: Sequence[str | Path], out: str | Path | None = None) -
         raise ProblemError("exists and is not a folder", file=target)
     target.mkdir(parents=True, exist_ok=True)
     return draw_figures(list(zip(_labels(paths, results), results)), target)
+
+
+# Names the closed-loop writer imported before staged_folder existed.
+_draw = draw_or_record
+_animation_table = animation_table
