@@ -37,6 +37,7 @@ import typer
 
 from ..console import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, err,
                        error_boundary, printable)
+from ..choices import BACKEND_NAMES, METHOD_NAMES, check_choice
 from ..errors import MpdoptError, ProblemError
 from ..spec.overrides import parse_key, parse_value
 from .batch_runner import (STATUSES, RunOptions, RunSpec, default_jobs, import_dask,
@@ -368,7 +369,8 @@ def run_batch(paths: Sequence[Path], *, out: Path, jobs: int | None = None,
     Raises
     ------
     ProblemError
-        Before any run: no problem files, a bad ``--sweep``, ``--jobs`` below
+        Before any run: no problem files, an unknown ``--method`` or
+        ``--backend``, a bad ``--sweep``, ``--jobs`` below
         1, ``--sweep`` with several files, ``--dask`` without Dask or with
         ``--timeout``, a ``--timeout`` that is not a positive number, an
         output path that cannot be written (:func:`check_outputs`).
@@ -386,6 +388,10 @@ def run_batch(paths: Sequence[Path], *, out: Path, jobs: int | None = None,
         raise ProblemError("is not available with --dask: a run on a cluster worker "
                            "cannot be stopped from here", path="--timeout",
                            hint="use the cluster's own limits, or run locally")
+    if method is not None:
+        check_choice(method, METHOD_NAMES, "--method")
+    if backend is not None:
+        check_choice(backend, BACKEND_NAMES, "--backend")
     for item in overrides:
         if "=" not in item:
             raise ProblemError(f"expected KEY=VALUE, got '{item}'", file="--set")

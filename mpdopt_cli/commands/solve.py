@@ -12,6 +12,7 @@ import typer
 from .. import api
 from ..console import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, Progress, err,
                        error_boundary, summary_table)
+from ..choices import BACKEND_NAMES, METHOD_NAMES, check_choice
 from ..errors import MpdoptError, ProblemError
 from ..report.animation import plan_animation
 from ..report.csv import (CONSTRAINTS_NAME, TRAJECTORY_NAME, has_constraints,
@@ -72,8 +73,9 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
     t0 = time.perf_counter()
     problem = load_problem(file, overrides or [])
     if method is not None:
-        problem.solver.method = _check_choice(method, ("auto", "ddp", "lbfgs", "cg", "sd", "newton-cg"),
-                                              "--method")
+        problem.solver.method = check_choice(method, METHOD_NAMES, "--method")
+    if backend is not None:
+        check_choice(backend, BACKEND_NAMES, "--backend")
     load_s = time.perf_counter() - t0
     folder = results_folder(problem, out)
     warm = _read_init(init) if init is not None else None
@@ -103,13 +105,6 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
     if interrupted:
         return EXIT_INTERRUPTED
     return EXIT_OK if result.success else EXIT_FAILED
-
-
-def _check_choice(value: str, choices: tuple[str, ...], option: str) -> str:
-    if value not in choices:
-        raise ProblemError(f"unknown value '{value}'; choose one of: {', '.join(choices)}",
-                           path=option)
-    return value
 
 
 def solve_command(file: Path, out: Path | None, overrides: list[str], method: str | None,

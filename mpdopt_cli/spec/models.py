@@ -19,6 +19,7 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, PlainValidato
                       PrivateAttr, Strict, Tag, WithJsonSchema, field_validator,
                       model_validator)
 
+from ..choices import BACKEND_NAMES, LINE_SEARCH_NAMES, METHOD_NAMES, STOP_NAMES
 from ..errors import ProblemError
 from .expr import _EXPR_SCHEMA, _NUMBER_SCHEMA, Expr, _check_expr
 from .matrices import is_number, normalize_matrix_spec, show_value
@@ -238,12 +239,12 @@ class Phase(_Table):
 class Solver(_Table):
     """The optimiser and its stopping tests."""
 
-    method: Literal["auto", "ddp", "lbfgs", "cg", "sd", "newton-cg"] = Field("auto", description=(
+    method: Literal[METHOD_NAMES] = Field("auto", description=(
         'Method: "ddp" (stagewise Newton with feedback rollouts), '
         '"lbfgs" (limited-memory BFGS), "cg" (conjugate gradient), "sd" (steepest '
         'descent), "newton-cg" (truncated Newton), or "auto": "ddp" where it applies, '
         'else "lbfgs".'))
-    line_search: Literal["wolfe", "armijo", "brent"] = Field("wolfe", description=(
+    line_search: Literal[LINE_SEARCH_NAMES] = Field("wolfe", description=(
         'Line search: "wolfe" (strong Wolfe), "armijo" (backtracking) or "brent" (exact).'))
     max_iter: int = Field(1000, ge=0, le=MAX_ITER, strict=True, description=(
         f"Iteration limit (0 to {MAX_ITER:,})."))
@@ -253,12 +254,12 @@ class Solver(_Table):
     gtol: float = Field(1e-8, ge=0, allow_inf_nan=False, strict=True, description=(
         "Stop when the (projected) gradient's infinity norm < gtol (with stop = "
         '"stationary": gtol x max(1, its norm at the start)).'))
-    stop: Literal["stationary", "decrease"] = Field("stationary", description=(
+    stop: Literal[STOP_NAMES] = Field("stationary", description=(
         '"stationary": converged means first-order stationary (gtol, relative to the start, '
         'or no decrease left above round-off); "decrease": also the paper\'s test on tol.'))
     memory: int = Field(30, ge=1, le=MAX_MEMORY, strict=True, description=(
         f"L-BFGS memory: the number of correction pairs kept (1 to {MAX_MEMORY:,})."))
-    backend: Literal["auto", "numpy", "numba"] = Field("auto", description=(
+    backend: Literal[BACKEND_NAMES] = Field("auto", description=(
         'Backend of the forward sweep and the adjoint: "numpy" (reference), '
         '"numba" (compiled) or "auto".'))
     constraint_tol: float = Field(1e-6, gt=0, allow_inf_nan=False, strict=True, description=(

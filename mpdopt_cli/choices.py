@@ -1,0 +1,47 @@
+"""The names a problem file and the command line may choose from, in one place.
+
+The spec's literals, the command line's checks and their error messages
+read these tuples; the registries that implement them
+(:data:`mpdopt_cli.optimize.METHODS`, :data:`mpdopt_cli.backends.BACKENDS`,
+:data:`mpdopt_cli.optimize.LINE_SEARCHES`) are held to them by a test.  The
+module imports only the error types, so validating a file does not load
+the numeric core.
+"""
+
+from __future__ import annotations
+
+from .errors import ProblemError
+
+#: Optimisation methods: ``"auto"`` (ddp where it applies, else lbfgs), the
+#: stagewise Newton method and the line-search methods of :mod:`mpdopt_cli.optimize`.
+METHOD_NAMES: tuple[str, ...] = ("auto", "ddp", "lbfgs", "cg", "sd", "newton-cg")
+
+#: Backends of the sweeps: ``"auto"`` (the compiled one where numba imports).
+BACKEND_NAMES: tuple[str, ...] = ("auto", "numpy", "numba")
+
+#: Line searches of the line-search methods.
+LINE_SEARCH_NAMES: tuple[str, ...] = ("wolfe", "armijo", "brent")
+
+#: Stopping rules (``solver.stop``).
+STOP_NAMES: tuple[str, ...] = ("stationary", "decrease")
+
+
+def unknown_choice(value: str, choices: tuple[str, ...]) -> str | None:
+    """The error text for ``value`` outside ``choices``, or None when it is one of them."""
+    if value in choices:
+        return None
+    return f"unknown value '{value}'; choose one of: {', '.join(choices)}"
+
+
+def check_choice(value: str, choices: tuple[str, ...], option: str) -> str:
+    """``value`` when it is one of ``choices``; else bad input naming ``option``.
+
+    Raises
+    ------
+    ProblemError
+        ``value`` is not one of ``choices`` (the message lists them).
+    """
+    text = unknown_choice(value, choices)
+    if text is not None:
+        raise ProblemError(text, path=option)
+    return value
