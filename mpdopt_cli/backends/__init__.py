@@ -19,6 +19,8 @@ from .numpy_backend import NumpyBackend
 BACKENDS: dict[str, str] = {
     "numba": "mpdopt_cli.backends.numba_backend:NumbaBackend",
     "numpy": "mpdopt_cli.backends.numpy_backend:NumpyBackend",
+    # interpreted: no compilation per model (backends/tape_backend.py)
+    "tape": "mpdopt_cli.backends.tape_backend:TapeBackend",
 }
 
 

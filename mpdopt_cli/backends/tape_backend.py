@@ -1,0 +1,191 @@
+"""The tape backend: the compiled sweeps without compiling anything per model.
+
+The model's phase functions are lowered to a register program
+(:mod:`mpdopt_cli.symbolic.tape`, milliseconds, cached beside the model's
+source) and run by the interpreter of :mod:`.tape_vm`, whose machine code
+numba compiled once for the installation.  A new model therefore starts
+solving at once; each evaluation is slower than the specialised kernels of
+:mod:`.numba_backend` by the interpretation (``bench/tape.md``).
+
+Same J and gradient as the numpy reference (tests hold them to 1e-12), in
+float64 or complex128 (the complex-step products of
+:meth:`~mpdopt_cli.backends.layout.Layout.hessp`), with resets, descriptor
+phases (their E⁻¹N is symbolic, as for every backend) and node terms.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numba  # noqa: F401  (import error → backend unavailable)
+import numpy as np
+
+from ..symbolic.tape import model_program
+from . import tape_vm
+from .base import Backend, Evaluation, failure_point, node_seeds, node_time_adjoints, node_time_grid
+
+
+class TapeBackend(Backend):
+    """Interpreted backend: one forward and one adjoint call of :mod:`.tape_vm` per evaluation.
+
+    Raises
+    ------
+    mpdopt_cli.symbolic.tape.TapeError
+        When an expression of the model has no instruction (the caller
+        chooses another backend).
+    """
+
+    name = "tape"
+    complex_ok = True
+
+    def __init__(self, model) -> None:
+        super().__init__(model)
+        start = time.perf_counter()
+        self.program = model_program(model)
+        prog = self.program
+        self._args = (prog.code, prog.table, prog.consts, int(prog.n_reg), prog.has_reset)
+        # where each phase's point residual starts in the packed ``res`` buffer
+        self._res = np.concatenate([[0], np.cumsum([ph.n_residual for ph in model.phases])]
+                                   ).astype(np.int64)
+        self._p = np.ascontiguousarray(model.p, dtype=float)
+        self._time_weight = float(model.symbolic.time_weight)
+        self._resized()
+        self.compile_time = time.perf_counter() - start
+
+    def _resized(self) -> None:
+        self._offs = np.concatenate([[0], np.cumsum(self.steps)]).astype(np.int64)
+        self._buffers: dict[str, tuple] = {}
+        self._x0 = np.ascontiguousarray(self.x0, dtype=float)
+
+    def _buffers_for(self, dtype) -> tuple:
+        key = np.dtype(dtype).char
+        if key not in self._buffers:
+            model = self.model
+            total, P, n, m = int(self._offs[-1]), len(model.phases), model.n, model.m
+            self._buffers[key] = (np.zeros((total + P, n), dtype),   # X: nodes
+                                  np.zeros((total, 4, n), dtype),    # S: stage inputs
+                                  np.zeros((total, 4, n), dtype),    # K: stage slopes
+                                  np.zeros((total, 4), dtype),       # Ls: stage L
+                                  np.zeros(int(self._res[-1]), dtype),
+                                  np.zeros((P, 2 * n + n * n), dtype),  # reset R, R_x, R_t
+                                  np.zeros((total, m), dtype),       # gU
+                                  np.zeros(3 * P, dtype))            # q, Φ, dJ/dT
+        return self._buffers[key]
+
+    def _sweep(self, U, p, T, dtype, gradient: bool):
+        """Forward (and adjoint) over every phase; (J, buffers)."""
+        X, S, K, Ls, res, RO, gU, out = buffers = self._buffers_for(dtype)
+        iu = 1j if np.dtype(dtype).kind == "c" else 0.0
+        x0 = self._x0.astype(dtype)
+        tw = self._time_weight
+        J = tape_vm.forward(*self._args, x0, U, p, T, float(self.t0), self._offs, tw, X, S, K,
+                            Ls, res, self._res, RO, out, iu)
+        if gradient:
+            tape_vm.backward(*self._args, U, p, T, float(self.t0), self._offs, tw, X, S, K, Ls,
+                             RO, gU, out, False, X, np.zeros((2, len(T)), dtype), iu)
+        return J, buffers
+
+    def _flat_inputs(self, controls, durations, p, dtype):
+        m = self.model.m
+        if isinstance(controls, np.ndarray):
+            U = controls
+        else:
+            U = (np.concatenate(controls) if len(controls) > 1 else controls[0])
+        U = np.ascontiguousarray(np.asarray(U, dtype).reshape(int(self._offs[-1]), m))
+        T = np.ascontiguousarray(durations, dtype)
+        p = np.ascontiguousarray(self._p if p is None else p, dtype)
+        return U, T, p
+
+    def cost(self, controls, durations, p=None, node_terms=None) -> float:
+        """J alone (``controls`` a list of U_i or all phases' inputs as one (K, m) array)."""
+        if node_terms is not None:
+            return super().cost(controls, durations, p, node_terms)
+        U, T, p = self._flat_inputs(controls, durations, p, np.float64)
+        J, _ = self._sweep(U, p, T, np.float64, False)
+        return float(J) if math.isfinite(J) else np.inf
+
+    def cost_and_gradient(self, controls, durations, p=None, *, durations_gradient=True):
+        """J, dJ/dU (K, m) and dJ/dT (P,) in float64; ``(inf, None, None)`` if not finite."""
+        U, T, p = self._flat_inputs(controls, durations, p, np.float64)
+        J, (X, S, K, Ls, res, RO, gU, out) = self._sweep(U, p, T, np.float64, True)
+        if not math.isfinite(J):
+            return np.inf, None, None
+        return float(J), gU.copy(), out[2 * len(self.model.phases):].copy()
+
+    def evaluate(self, controls, durations, p=None, *, gradient=True, node_terms=None):
+        model = self.model
+        dtype = np.result_type(durations, *controls, float)
+        if p is not None:
+            dtype = np.result_type(dtype, p)
+        U, T, p = self._flat_inputs(controls, durations, p, dtype)
+        P, offs = len(model.phases), self._offs
+        with np.errstate(all="ignore"):
+            if node_terms is None:
+                cost, buffers = self._sweep(U, p, T, dtype, gradient)
+                node_cost = None
+            else:
+                cost, node_cost, buffers = self._seeded(U, p, T, dtype, gradient, node_terms)
+        X, S, K, Ls, res, RO, gU, out = buffers
+        states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]
+        failure = None
+        if not np.isfinite(X[:offs[-1] + P]).all():
+            t0 = float(self.t0)
+            for i, ph in enumerate(model.phases):
+                if not np.isfinite(states[i]).all():
+                    failure = failure_point(states[i].real, t0,
+                                            float(np.real(T[i])) / self.steps[i], ph.name)
+                    break
+                t0 += float(np.real(T[i]))
+        if failure is not None or not np.isfinite(cost):
+            cost = np.inf  # a state that blew up is never a finite J, whatever L sees
+        elif np.dtype(dtype).kind != "c":
+            cost = float(cost)
+        ev = Evaluation(cost=cost, states=states, running=out[:P].copy(),
+                        point=out[P:2 * P].copy(),
+                        residuals=[res[self._res[i]:self._res[i + 1]].copy() for i in range(P)],
+                        failure=failure)
+        if node_cost is not None:
+            ev.extra["node_cost"] = node_cost
+        if gradient and np.isfinite(cost):
+            ev.grad_u = [gU[offs[i]:offs[i + 1]].copy() for i in range(P)]
+            ev.grad_T = out[2 * P:].copy()
+        return ev
+
+    def _seeded(self, U, p, T, dtype, gradient, hook):
+        """Forward, the node hook on its states, then the adjoint with the hook's seeds.
+
+        Returns
+        -------
+        (J, node cost, buffers)
+            J includes the node cost; NaN when the trajectory is not finite
+            (the hook is then not run).
+        """
+        model = self.model
+        X, S, K, Ls, res, RO, gU, out = buffers = self._buffers_for(dtype)
+        P, n, m, offs = len(model.phases), model.n, model.m, self._offs
+        iu = 1j if np.dtype(dtype).kind == "c" else 0.0
+        tw = self._time_weight
+        J = tape_vm.forward(*self._args, self._x0.astype(dtype), U, p, T, float(self.t0), offs,
+                            tw, X, S, K, Ls, res, self._res, RO, out, iu)
+        states = [X[offs[i] + i:offs[i + 1] + i + 1] for i in range(P)]
+        if not all(np.isfinite(s).all() for s in states):
+            return np.nan, np.nan, buffers
+        controls = [U[offs[i]:offs[i + 1]] for i in range(P)]
+        t_start = self.t0 + np.concatenate([[0.0], np.cumsum(T)]).astype(dtype)
+        times = [node_time_grid(t_start[i], T[i], self.steps[i]) for i in range(P)]
+        terms = hook([s.copy() for s in states], [c.copy() for c in controls], times, p.copy())
+        dx, du, dt = node_seeds(terms, self.steps, n, m)
+        J = J + terms.cost
+        if not gradient:
+            return J, terms.cost, buffers
+        seed = np.zeros_like(X)
+        for i in range(P):
+            seed[offs[i] + i:offs[i + 1] + i + 1] = dx[i]
+        hs, ss = node_time_adjoints(dt)
+        tseed = np.ascontiguousarray(np.stack([hs, ss]), dtype)
+        tape_vm.backward(*self._args, U, p, T, float(self.t0), offs, tw, X, S, K, Ls, RO, gU,
+                         out, True, seed, tseed, iu)
+        for i in range(P):
+            gU[offs[i]:offs[i + 1]] += du[i]
+        return J, terms.cost, buffers

@@ -1,0 +1,388 @@
+"""Lowering sympy expressions to a tape: a program for one fixed interpreter.
+
+A tape is what :mod:`~mpdopt_cli.symbolic.codegen` prints, as data instead of
+source: after ``sympy.cse`` over every output of one function, each node of
+the expression graph becomes one instruction of a register machine,
+
+    ``code[k] = (opcode, dst, a, b)``  (int32)
+
+with the numbers in a float64 constant table.  Instructions load the
+inputs (x, u, p, t) into registers, combine registers, and store registers
+into the function's output vector (every output flattened in order, a matrix
+row-major; entries not stored are zero).  The interpreter
+(:mod:`mpdopt_cli.backends.tape_vm`) is one compiled function for every
+model, so a new model costs the lowering below (milliseconds) and no
+compilation.
+
+The arithmetic is that of the numba dialect: integer powers are products
+(exact under a complex step), ``abs`` and ``sign`` of a real argument are
+sign(re x)·x and sign(re x) (:mod:`~mpdopt_cli.symbolic.functions`), and the
+interpreter runs on float64 or complex128 registers alike.
+
+Tapes are built from the sympy trees of the whitelisted parser, never from a
+string of the problem file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+from ..cache import read_json, write_json
+from .codegen import Output, as_expr
+from .functions import RealAbs, RealSign
+
+# Opcodes.  Loads: dst = input[a].  Unary: dst = f(reg[a]).  Binary:
+# dst = reg[a] op reg[b].  POWI: dst = reg[a] ** b (b an integer >= 2, by
+# products).  ST: out[dst] = reg[a].
+LX, LU, LP, LT, LC = 0, 1, 2, 3, 4
+ADD, SUB, MUL, DIV, NEG = 5, 6, 7, 8, 9
+POWI, POWF, SQRT = 10, 11, 12
+SIN, COS, TAN, ASIN, ACOS, ATAN, ATAN2 = 13, 14, 15, 16, 17, 18, 19
+SINH, COSH, TANH, EXP, LOG = 20, 21, 22, 23, 24
+SIGN, ABS = 25, 26
+ST = 27
+#: Instructions that read one register (``a``) and write ``dst``.
+UNARY_OPS = {sp.sin: SIN, sp.cos: COS, sp.tan: TAN, sp.asin: ASIN, sp.acos: ACOS,
+             sp.atan: ATAN, sp.sinh: SINH, sp.cosh: COSH, sp.tanh: TANH, sp.exp: EXP,
+             sp.log: LOG, RealSign: SIGN, RealAbs: ABS}
+OPCODE_NAMES = {v: k for k, v in dict(
+    LX=LX, LU=LU, LP=LP, LT=LT, LC=LC, ADD=ADD, SUB=SUB, MUL=MUL, DIV=DIV, NEG=NEG, POWI=POWI,
+    POWF=POWF, SQRT=SQRT, SIN=SIN, COS=COS, TAN=TAN, ASIN=ASIN, ACOS=ACOS, ATAN=ATAN,
+    ATAN2=ATAN2, SINH=SINH, COSH=COSH, TANH=TANH, EXP=EXP, LOG=LOG, SIGN=SIGN, ABS=ABS,
+    ST=ST).items()}
+
+
+class TapeError(ValueError):
+    """An expression the tape cannot represent (the caller uses generated code instead)."""
+
+
+@dataclass
+class Tape:
+    """One function as a register program.
+
+    Attributes
+    ----------
+    code : ndarray, shape (K, 4), int32
+        (opcode, dst, a, b) per instruction; LC's ``a`` indexes ``consts``.
+    consts : ndarray, float64
+    n_reg : int
+        Registers the program uses.
+    n_out : int
+        Length of the output vector.
+    """
+
+    code: np.ndarray
+    consts: np.ndarray
+    n_reg: int
+    n_out: int
+
+
+class _Lowering:
+    """The state of one lowering: registers, instructions, constants."""
+
+    def __init__(self, inputs: dict[sp.Symbol, tuple[int, int]]) -> None:
+        self.inputs = inputs
+        self.code: list[tuple[int, int, int, int]] = []
+        self.consts: list[float] = []
+        self.const_index: dict[float, int] = {}
+        self.memo: dict[sp.Basic, int] = {}
+        self.n_reg = 0
+
+    def emit(self, op: int, a: int = 0, b: int = 0) -> int:
+        dst = self.n_reg
+        self.n_reg += 1
+        self.code.append((op, dst, a, b))
+        return dst
+
+    def const(self, value: float) -> int:
+        key = float(value)
+        if key not in self.const_index:
+            self.const_index[key] = len(self.consts)
+            self.consts.append(key)
+        return self.emit(LC, self.const_index[key])
+
+    def lower(self, expr: sp.Basic) -> int:
+        reg = self.memo.get(expr)
+        if reg is None:
+            reg = self._lower(expr)
+            self.memo[expr] = reg
+        return reg
+
+    def _lower(self, e: sp.Basic) -> int:
+        if e.is_Symbol:
+            if e not in self.inputs:
+                raise TapeError(f"unknown symbol {e}")
+            op, index = self.inputs[e]
+            return self.emit(op, index)
+        if e.is_number:  # a number, pi, E, or a function of numbers only
+            if not (e.is_extended_real and e.is_finite):
+                raise TapeError(f"the number {e} is not a finite real")
+            return self.const(float(e))
+        if e.is_Add:
+            return self._add(e.args)
+        if e.is_Mul:
+            return self._mul(e.args)
+        if e.is_Pow:
+            return self._pow(e.base, e.exp)
+        if e.func is sp.atan2:
+            return self.emit(ATAN2, self.lower(e.args[0]), self.lower(e.args[1]))
+        op = UNARY_OPS.get(e.func)
+        if op is not None and len(e.args) == 1:
+            return self.emit(op, self.lower(e.args[0]))
+        raise TapeError(f"no instruction for {type(e).__name__}")
+
+    def _add(self, args) -> int:
+        # Terms with a factor -1 are subtracted (as the printer writes a - b).
+        pos, neg = [], []
+        for a in args:
+            c, rest = a.as_coeff_Mul()
+            if c == -1:
+                neg.append(rest)
+            else:
+                pos.append(a)
+        if not pos:
+            acc = self.emit(NEG, self._add_all(neg))
+            return acc
+        acc = self._add_all(pos)
+        for term in neg:
+            acc = self.emit(SUB, acc, self.lower(term))
+        return acc
+
+    def _add_all(self, terms) -> int:
+        acc = self.lower(terms[0])
+        for term in terms[1:]:
+            acc = self.emit(ADD, acc, self.lower(term))
+        return acc
+
+    def _mul(self, args) -> int:
+        coeff = sp.Integer(1)
+        num, den = [], []
+        for a in args:
+            if a.is_Number:
+                coeff *= a
+            elif a.is_Pow and a.exp.is_Number and a.exp.is_negative:
+                den.append(a.base ** (-a.exp))
+            else:
+                num.append(a)
+        if coeff.is_Rational and coeff.q != 1:  # p/q x: x*p/q as the printer
+            den.append(sp.Integer(coeff.q))
+            coeff = sp.Integer(coeff.p)
+        acc = None
+        for f in num:
+            r = self.lower(f)
+            acc = r if acc is None else self.emit(MUL, acc, r)
+        negate = coeff == -1
+        if coeff != 1 and not negate:
+            c = self.const(float(coeff))
+            acc = c if acc is None else self.emit(MUL, c, acc)
+        if acc is None:
+            acc = self.const(1.0)
+        if den:
+            d = None
+            for f in den:
+                r = self.lower(f)
+                d = r if d is None else self.emit(MUL, d, r)
+            acc = self.emit(DIV, acc, d)
+        return self.emit(NEG, acc) if negate else acc
+
+    def _pow(self, base, exp) -> int:
+        if exp.is_Integer:
+            k = int(exp)
+            if k == 0:
+                return self.const(1.0)
+            b = self.lower(base)
+            r = b if abs(k) == 1 else self.emit(POWI, b, abs(k))
+            return self.emit(DIV, self.const(1.0), r) if k < 0 else r
+        if exp == sp.Rational(1, 2):
+            return self.emit(SQRT, self.lower(base))
+        if exp == sp.Rational(-1, 2):
+            return self.emit(DIV, self.const(1.0), self.emit(SQRT, self.lower(base)))
+        return self.emit(POWF, self.lower(base), self.lower(exp))
+
+
+def lower(outputs: list[Output], x: list[sp.Symbol], u: list[sp.Symbol], p: list[sp.Symbol],
+          t: sp.Symbol) -> Tape:
+    """The tape of one function computing ``outputs`` from (x, u, p, t).
+
+    Parameters
+    ----------
+    outputs : list of Output
+        As for :func:`~mpdopt_cli.symbolic.codegen.generate`; they are stored
+        one after the other into the output vector, matrices row-major.
+    x, u, p : list of sympy.Symbol
+        Input symbols, in vector order.
+    t : sympy.Symbol
+
+    Raises
+    ------
+    TapeError
+        For a node with no instruction (none of the whitelisted functions).
+    """
+    inputs: dict[sp.Symbol, tuple[int, int]] = {}
+    for op, syms in ((LX, x), (LU, u), (LP, p)):
+        for i, s in enumerate(syms):
+            inputs[s] = (op, i)
+    inputs[t] = (LT, 0)
+    flat = [as_expr(e) for o in outputs for _, e in o.entries()]
+    subs, reduced = sp.cse(flat, symbols=sp.numbered_symbols("tape_c"), optimizations="basic")
+    low = _Lowering(inputs)
+    for sym, expr in subs:
+        low.memo[sym] = low.lower(expr)
+    for k, expr in enumerate(reduced):
+        if expr == 0:
+            continue  # the interpreter zeroes the output vector first
+        low.code.append((ST, k, low.lower(expr), 0))
+    code = np.array(low.code, dtype=np.int32).reshape(-1, 4)
+    return Tape(code=code, consts=np.array(low.consts, float), n_reg=max(low.n_reg, 1),
+                n_out=len(flat))
+
+
+def disassemble(tape: Tape) -> str:
+    """A readable listing (for debugging and the documentation)."""
+    lines = []
+    for op, dst, a, b in tape.code.tolist():
+        name = OPCODE_NAMES[op]
+        if op == LC:
+            lines.append(f"r{dst} = {tape.consts[a]!r}")
+        elif op in (LX, LU, LP):
+            lines.append(f"r{dst} = {'xup'[op]}[{a}]")
+        elif op == LT:
+            lines.append(f"r{dst} = t")
+        elif op == ST:
+            lines.append(f"out[{dst}] = r{a}")
+        elif op == POWI:
+            lines.append(f"r{dst} = r{a} ** {b}")
+        elif op in (ADD, SUB, MUL, DIV, POWF, ATAN2):
+            lines.append(f"r{dst} = {name}(r{a}, r{b})")
+        else:
+            lines.append(f"r{dst} = {name}(r{a})")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------
+# The functions of a phase, as tapes.
+
+#: Functions per phase, in the order of :class:`PhaseProgram`'s table:
+#: ``rhs`` (f (n), L), ``vjp`` (∇_x, ∇_u, ∂_t of wᵀf + c L with (w, c) after
+#: p: (n), (m), ()), ``point`` (Φ, res (r)), ``point_grad`` (Φ_x (n), Φ_u (m),
+#: Φ_t) and ``reset`` (R (n), R_x (n, n), R_t (n)).
+KINDS = ("rhs", "vjp", "point", "point_grad", "reset")
+
+
+def phase_tapes(model, phase) -> dict[str, Tape]:
+    """The tapes of one symbolic phase (``reset`` only for a phase with one)."""
+    from .compile import _stage_weights, explicit_rhs, reset_outputs
+
+    X, t = model.x, model.t
+    f = explicit_rhs(phase)
+    L = as_expr(phase.running)
+    Phi = as_expr(phase.point)
+
+    def grad(e, v):
+        return sp.Matrix([sp.diff(e, s) for s in v]) if v else sp.zeros(0, 1)
+
+    e, weights = _stage_weights(model, phase)
+    res = sp.Matrix(phase.residual) if phase.residual else sp.zeros(0, 1)
+    outs = {
+        "rhs": ([Output("f", f), Output("L", L)], model.p),
+        "vjp": ([Output("vx", grad(e, X)), Output("vu", grad(e, model.u)),
+                 Output("vt", sp.diff(e, t))], list(model.p) + weights),
+        "point": ([Output("Phi", Phi), Output("res", res)], model.p),
+        "point_grad": ([Output("Phi_x", grad(Phi, X)), Output("Phi_u", grad(Phi, model.u)),
+                        Output("Phi_t", sp.diff(Phi, t))], model.p),
+    }
+    if phase.reset is not None:
+        outs["reset"] = (reset_outputs(model, phase), model.p)
+    return {k: lower(o, model.x, model.u, params, t) for k, (o, params) in outs.items()}
+
+
+@dataclass
+class Program:
+    """Every function of every phase of a model in one instruction array.
+
+    Attributes
+    ----------
+    code : ndarray, shape (K, 4), int32
+    consts : ndarray, float64
+    table : ndarray, shape (P, len(KINDS), 2), int64
+        [start, stop) of each function's instructions in ``code``; (0, 0)
+        for a phase without a reset.
+    n_reg : int
+        Registers of the largest function.
+    has_reset : ndarray, shape (P,), bool
+    """
+
+    code: np.ndarray
+    consts: np.ndarray
+    table: np.ndarray
+    n_reg: int
+    has_reset: np.ndarray
+
+    def to_json(self) -> dict:
+        return {"code": self.code.ravel().tolist(), "consts": self.consts.tolist(),
+                "table": self.table.ravel().tolist(), "n_reg": self.n_reg,
+                "has_reset": self.has_reset.astype(int).tolist()}
+
+    @classmethod
+    def from_json(cls, data: dict) -> "Program":
+        has = np.array(data["has_reset"], bool)
+        return cls(code=np.array(data["code"], np.int32).reshape(-1, 4),
+                   consts=np.array(data["consts"], float),
+                   table=np.array(data["table"], np.int64).reshape(len(has), len(KINDS), 2),
+                   n_reg=int(data["n_reg"]), has_reset=has)
+
+
+def assemble(phases: list[dict[str, Tape]]) -> Program:
+    """Concatenate the tapes of every phase, renumbering the constants."""
+    code, consts, n_reg = [], [], 1
+    table = np.zeros((len(phases), len(KINDS), 2), np.int64)
+    start = 0
+    for i, tapes in enumerate(phases):
+        for j, kind in enumerate(KINDS):
+            tape = tapes.get(kind)
+            if tape is None:
+                continue
+            c = tape.code.copy()
+            c[c[:, 0] == LC, 2] += len(consts)
+            consts.extend(tape.consts.tolist())
+            code.append(c)
+            table[i, j] = (start, start + len(c))
+            start += len(c)
+            n_reg = max(n_reg, tape.n_reg)
+    return Program(code=np.concatenate(code) if code else np.zeros((0, 4), np.int32),
+                   consts=np.array(consts, float), table=table, n_reg=n_reg,
+                   has_reset=np.array(["reset" in t for t in phases], bool))
+
+
+def model_program(compiled) -> Program:
+    """The program of a compiled model, lowered once and cached under its key.
+
+    Phases that repeat an earlier phase's expressions (``compiled.bodies``)
+    share its tapes.
+
+    Raises
+    ------
+    TapeError
+        For an expression the tape cannot represent.
+    """
+    digest = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
+    name = f"tape_{compiled.key}_{digest}.json"
+    cached = read_json(name)
+    if cached is not None:
+        try:
+            return Program.from_json(cached)
+        except (KeyError, TypeError, ValueError):
+            pass  # an unreadable document: lowered again and replaced
+    model = compiled.symbolic
+    bodies = compiled.bodies or list(range(len(model.phases)))
+    tapes: list[dict[str, Tape]] = []
+    for i, ph in enumerate(model.phases):
+        tapes.append(tapes[bodies[i]] if bodies[i] != i else phase_tapes(model, ph))
+    program = assemble(tapes)
+    write_json(name, program.to_json())
+    return program
