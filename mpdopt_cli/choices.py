@@ -25,6 +25,18 @@ LINE_SEARCH_NAMES: tuple[str, ...] = ("wolfe", "armijo", "brent")
 #: Stopping rules (``solver.stop``).
 STOP_NAMES: tuple[str, ...] = ("stationary", "decrease")
 
+#: The functions an expression may call (their sympy forms:
+#: :data:`mpdopt_cli.symbolic.functions.FUNCTIONS`).
+FUNCTION_NAMES: tuple[str, ...] = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2",
+                                   "sinh", "cosh", "tanh", "exp", "log", "sqrt", "abs")
+
+#: The constants an expression may name.
+CONSTANT_NAMES: tuple[str, ...] = ("pi", "E")
+
+#: Names a problem may not declare for a state, control or parameter: the
+#: time ``t``, the constants and the functions.
+RESERVED_NAMES: frozenset[str] = frozenset(("t", *CONSTANT_NAMES, *FUNCTION_NAMES))
+
 
 def unknown_choice(value: str, choices: tuple[str, ...]) -> str | None:
     """The error text for ``value`` outside ``choices``, or None when it is one of them."""

@@ -11,6 +11,18 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def join_key_path(base: str | None, rel: str | None) -> str:
+    """The key path ``rel`` inside ``base``: ``phases[0]`` + ``Q`` is ``phases[0].Q``.
+
+    An index (``[2]``) is appended without a dot; either part may be empty.
+    """
+    if not rel:
+        return base or ""
+    if not base:
+        return rel
+    return base + rel if rel.startswith("[") else f"{base}.{rel}"
+
+
 class MpdoptError(Exception):
     """Base class of every error mpdopt raises on purpose."""
 

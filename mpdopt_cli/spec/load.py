@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import ProblemError
+from ..errors import ProblemError, join_key_path
 from .matrices import show_value
 from .models import Problem, did_you_mean
 from .overrides import apply_overrides
@@ -249,7 +249,7 @@ def validation_error(exc: ValidationError, data: Any, *,
     cause = (first.get("ctx") or {}).get("error")
     if first["type"] == "value_error" and isinstance(cause, ProblemError):
         message, hint = cause.message, cause.hint
-        path = _join(path, cause.path)
+        path = join_key_path(path, cause.path)
     else:
         message = _message(first, parts)
     if len(errors) > 1:
@@ -286,14 +286,6 @@ def format_path(parts: Sequence[str | int]) -> str:
     for part in parts:
         text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
     return text
-
-
-def _join(base: str, rel: str | None) -> str:
-    if not rel:
-        return base
-    if not base:
-        return rel
-    return base + rel if rel.startswith("[") else f"{base}.{rel}"
 
 
 def _message(err: dict[str, Any], parts: list[str | int]) -> str:

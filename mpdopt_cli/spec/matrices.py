@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..errors import ProblemError
+from ..errors import ProblemError, join_key_path
 
 if TYPE_CHECKING:
     import numpy as np
@@ -140,7 +140,7 @@ def as_matrix(spec: Any, size: int, *, path: str, file: str | Path | None = None
     try:
         value = normalize_matrix_spec(spec)
     except ProblemError as exc:
-        raise ProblemError(exc.message, file=file, path=_join(path, exc.path)) from None
+        raise ProblemError(exc.message, file=file, path=join_key_path(path, exc.path)) from None
     sign = "positive definite" if definite else "positive semidefinite"
     count = f" ({what})" if what else ""
     if isinstance(value, float):
@@ -196,8 +196,4 @@ def _entries(k: int) -> str:
     return f"{k} entr{'y' if k == 1 else 'ies'}"
 
 
-def _join(base: str, rel: str | None) -> str:
-    if not rel:
-        return base
-    return base + rel if rel.startswith("[") or not base else f"{base}.{rel}"
 

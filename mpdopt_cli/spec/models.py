@@ -19,7 +19,8 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, PlainValidato
                       PrivateAttr, Strict, Tag, WithJsonSchema, field_validator,
                       model_validator)
 
-from ..choices import BACKEND_NAMES, LINE_SEARCH_NAMES, METHOD_NAMES, STOP_NAMES
+from ..choices import (BACKEND_NAMES, LINE_SEARCH_NAMES, METHOD_NAMES, RESERVED_NAMES,
+                       STOP_NAMES)
 from ..errors import ProblemError
 from .expr import _EXPR_SCHEMA, _NUMBER_SCHEMA, Expr, _check_expr
 from .matrices import is_number, normalize_matrix_spec, show_value
@@ -478,8 +479,7 @@ def check_identifier(name: str, path: str) -> None:
 
 
 #: Names an expression already gives a meaning to.
-RESERVED = frozenset({"t", "pi", "E", "sin", "cos", "tan", "asin", "acos", "atan", "atan2",
-                      "sinh", "cosh", "tanh", "exp", "log", "sqrt", "abs"})
+RESERVED = RESERVED_NAMES
 
 
 def check_problem(problem: Problem) -> None:
