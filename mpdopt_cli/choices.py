@@ -16,8 +16,10 @@ from .errors import ProblemError
 #: stagewise Newton method and the line-search methods of :mod:`mpdopt_cli.optimize`.
 METHOD_NAMES: tuple[str, ...] = ("auto", "ddp", "lbfgs", "cg", "sd", "newton-cg")
 
-#: Backends of the sweeps: ``"auto"`` (the compiled one where numba imports).
-BACKEND_NAMES: tuple[str, ...] = ("auto", "numpy", "numba")
+#: Backends of the sweeps: ``"auto"`` (the compiled one where numba imports),
+#: the numpy reference, the compiled kernels, and the interpreter that
+#: runs every model with one compiled program.
+BACKEND_NAMES: tuple[str, ...] = ("auto", "numpy", "numba", "tape")
 
 #: Line searches of the line-search methods.
 LINE_SEARCH_NAMES: tuple[str, ...] = ("wolfe", "armijo", "brent")

@@ -12,6 +12,11 @@ from typing import Annotated, Optional
 
 import typer
 
+from .choices import BACKEND_NAMES, METHOD_NAMES
+
+#: "auto | ddp | ..." for the help of --method and --backend.
+_METHODS = " | ".join(METHOD_NAMES)
+_BACKENDS = " | ".join(BACKEND_NAMES)
 
 # Help text is plain text: with rich markup on, a bracketed word such as
 # `[output]` or `[solver]` (the file's tables) would be taken for a style tag
@@ -66,12 +71,12 @@ def solve(file: ProblemFile, overrides: SetOption = None,
           = None,
           method: Annotated[Optional[str], typer.Option(
               metavar="NAME",
-              help="auto | ddp | lbfgs | cg | sd | newton-cg (default: the file's [solver] method).")]
+              help=f"{_METHODS} (default: the file's [solver] method).")]
           = None,
           max_iter: Annotated[Optional[int], typer.Option(
               metavar="N", help="Iteration limit.")] = None,
           backend: Annotated[Optional[str], typer.Option(
-              metavar="NAME", help="auto | numba | numpy (default: the file's, else auto).")]
+              metavar="NAME", help=f"{_BACKENDS} (default: the file's, else auto).")]
           = None,
           init: Annotated[Optional[Path], typer.Option(
               metavar="DIR", help="Warm start from a previous results folder.")] = None,
@@ -140,11 +145,11 @@ def batch(paths: Annotated[list[Path], typer.Argument(
           overrides: SetOption = None,
           method: Annotated[Optional[str], typer.Option(
               metavar="NAME",
-              help="auto | ddp | lbfgs | cg | sd | newton-cg (default: each file's).")] = None,
+              help=f"{_METHODS} (default: each file's).")] = None,
           max_iter: Annotated[Optional[int], typer.Option(
               metavar="N", help="Iteration limit.")] = None,
           backend: Annotated[Optional[str], typer.Option(
-              metavar="NAME", help="auto | numba | numpy (default: each file's, else auto). With numpy "
+              metavar="NAME", help=f"{_BACKENDS} (default: each file's, else auto). With numpy "
                    "the runs go in threads of one process, those of one model in lock-step "
                    "(one batched sweep for all; --jobs has no effect).")] = None,
           figures: Annotated[bool, typer.Option(
@@ -168,7 +173,7 @@ def mpc(file: ProblemFile, overrides: SetOption = None,
         max_iter: Annotated[Optional[int], typer.Option(
             metavar="N", help="Iterations per sample (default: [mpc] max_iter).")] = None,
         backend: Annotated[Optional[str], typer.Option(
-            metavar="NAME", help="auto | numba | numpy (default: the file's, else auto).")] = None,
+            metavar="NAME", help=f"{_BACKENDS} (default: the file's, else auto).")] = None,
         runs: Annotated[Optional[int], typer.Option(
             metavar="N", help="Repeat the loop with seeds seed..seed+N-1; writes runs.csv "
                               "and runs.png.")] = None,

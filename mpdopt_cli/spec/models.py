@@ -262,7 +262,8 @@ class Solver(_Table):
         f"L-BFGS memory: the number of correction pairs kept (1 to {MAX_MEMORY:,})."))
     backend: Literal[BACKEND_NAMES] = Field("auto", description=(
         'Backend of the forward sweep and the adjoint: "numpy" (reference), '
-        '"numba" (compiled) or "auto".'))
+        '"numba" (compiled per model), "tape" (one interpreter compiled once, no '
+        'compilation per model) or "auto".'))
     constraint_tol: float = Field(1e-6, gt=0, allow_inf_nan=False, strict=True, description=(
         "The largest violation of a hard constraint accepted at a solution (absolute, "
         "in the constraint's own units)."))
