@@ -1,0 +1,195 @@
+"""The tape backend against the specialised kernels: ``python bench/tape.py``.
+
+Writes ``bench/tape.md``:
+
+1. per sweep, in one warm process: J and ∇J (``Layout.fun``, what every
+   line-search method calls once per iteration or more) and J alone
+   (``Layout.cost``), on the numpy reference, the specialised numba kernels
+   and the tape interpreter, for each problem; and how far the tape's J and
+   ∇J are from the numba backend's;
+2. fresh processes of ``mpdopt solve FILE --method lbfgs``: ``--backend
+   tape`` on a cache folder that holds only the interpreter's machine code
+   (the state of an installation that has solved any problem before, and
+   meets this model for the first time), ``--backend tape`` on an empty
+   cache folder (the installation's very first solve, which compiles the
+   interpreter), and ``--backend numba`` on an empty cache folder (today's
+   cost of a new model); J and iterations of each.
+
+Run from the repository root: ``.venv/bin/python bench/tape.py [--runs N]``
+(numba's specialised kernels of the problems are compiled, or loaded from
+the user's cache, for part 1).  Timings are of a shared machine: medians,
+with the load average printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+PROBLEMS = [ROOT / "problems" / "cartpole-swingup.toml",
+            ROOT / "problems" / "rover-upright-smooth.toml"]
+BACKENDS = ("numpy", "numba", "tape")
+
+sys.path.insert(0, str(HERE))
+from timing import fmt_s, machine, per_call, table  # noqa: E402
+
+#: The command line, with "tape" among the --backend choices where the
+#: installed names do not list it yet.
+CLI = ("import sys, mpdopt_cli.choices as c\n"
+       "if 'tape' not in c.BACKEND_NAMES:\n"
+       "    c.BACKEND_NAMES = (*c.BACKEND_NAMES, 'tape')\n"
+       "sys.argv[0] = 'mpdopt'\n"
+       "from mpdopt_cli.launch import main\n"
+       "main()\n")
+
+
+def per_sweep(path: Path) -> list[list[object]]:
+    """Rows of table 1 for one problem."""
+    import numpy as np
+
+    from mpdopt_cli import api
+    from mpdopt_cli.spec import load_problem
+
+    rows, ref = [], None
+    for name in BACKENDS:
+        start = time.perf_counter()
+        prep = api.Prepared(load_problem(path), name)
+        build = time.perf_counter() - start
+        layout = prep.layout
+        w = layout.initial() + 0.01 * np.random.default_rng(0).standard_normal(layout.size)
+        start = time.perf_counter()
+        J, g = layout.fun(w)
+        first = time.perf_counter() - start
+        fun = per_call(lambda: layout.fun(w))
+        cost = per_call(lambda: layout.cost(w))
+        if name == "numba":
+            ref = (J, g)
+        diff = ""
+        if name == "tape" and ref is not None:
+            diff = (f"J {abs(J - ref[0]) / abs(ref[0]):.1e}, "
+                    f"∇J {np.max(np.abs(g - ref[1])) / np.max(np.abs(ref[1])):.1e}")
+        rows.append([path.stem, name, sum(prep.backend.steps), fmt_s(build), fmt_s(first),
+                     fmt_s(fun), fmt_s(cost), diff])
+    # the ratios to the specialised kernels
+    numba_fun = _seconds(rows[1][5])
+    for row in rows:
+        row.insert(6, f"{_seconds(row[5]) / numba_fun:.1f}x")
+    return rows
+
+
+def _seconds(text: str) -> float:
+    value, unit = text.split()
+    return float(value) * {"s": 1.0, "ms": 1e-3, "µs": 1e-6}[unit]
+
+
+def solve_process(path: Path, backend: str, cache: Path) -> dict:
+    """One fresh ``mpdopt solve PATH --backend B --method lbfgs`` on cache folder ``cache``."""
+    out = Path(tempfile.mkdtemp(prefix="mpdopt-tape-out-"))
+    env = dict(os.environ, MPDOPT_CACHE_DIR=str(cache))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", CLI, "solve", str(path), "--backend", backend,
+                           "--method", "lbfgs", "--out", str(out / "r"), "--json"],
+                          capture_output=True, text=True, env=env, cwd=ROOT, check=False)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    shutil.rmtree(out, ignore_errors=True)
+    if proc.returncode not in (0, 1):
+        raise RuntimeError(f"{backend} on {path.name}: exit {proc.returncode}\n{proc.stderr}")
+    summary = json.loads(proc.stdout)
+    return {"wall": wall, "cpu": (after.ru_utime - before.ru_utime)
+            + (after.ru_stime - before.ru_stime),
+            "J": summary.get("cost", summary.get("J")),
+            "nit": summary.get("nit", summary.get("iterations")),
+            "compile": summary.get("timings", {}).get("compile_s")}
+
+
+def interpreter_only(cache: Path) -> Path:
+    """A cache folder holding only what ``cache`` has of numba's package functions.
+
+    After a tape solve on ``cache`` that is the interpreter (and L-BFGS's
+    two-loop recursion): no model's source, tape or generated module.
+    """
+    fresh = Path(tempfile.mkdtemp(prefix="mpdopt-tape-cache-"))
+    if (cache / "numba").is_dir():
+        shutil.copytree(cache / "numba", fresh / "numba")
+    return fresh
+
+
+def processes(path: Path, runs: int) -> list[list[object]]:
+    """Rows of table 2 for one problem."""
+    rows = []
+    first = Path(tempfile.mkdtemp(prefix="mpdopt-tape-cache-"))
+    cases = [("tape, empty cache (first solve of the installation)", "tape", lambda: first)]
+    results = {}
+    label, backend, make = cases[0]
+    results[label] = [solve_process(path, backend, make())]
+    label = "tape, interpreter cached, new model"
+    results[label] = []
+    for _ in range(runs):
+        cache = interpreter_only(first)
+        results[label].append(solve_process(path, "tape", cache))
+        shutil.rmtree(cache, ignore_errors=True)
+    label = "numba, empty cache (new model)"
+    cache = Path(tempfile.mkdtemp(prefix="mpdopt-tape-cache-"))
+    results[label] = [solve_process(path, "numba", cache)]
+    label2 = "numba, cached"
+    results[label2] = [solve_process(path, "numba", cache) for _ in range(runs)]
+    shutil.rmtree(cache, ignore_errors=True)
+    shutil.rmtree(first, ignore_errors=True)
+    for label, runs_ in results.items():
+        wall = statistics.median(r["wall"] for r in runs_)
+        cpu = statistics.median(r["cpu"] for r in runs_)
+        comp = [r["compile"] for r in runs_ if r["compile"] is not None]
+        rows.append([path.stem, label, len(runs_), fmt_s(wall), fmt_s(cpu),
+                     fmt_s(statistics.median(comp)) if comp else "n/a",
+                     f"{runs_[0]['J']:.10g}" if runs_[0]["J"] is not None else "n/a",
+                     runs_[0]["nit"]])
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3, help="cached process runs (median)")
+    parser.add_argument("--skip-processes", action="store_true")
+    args = parser.parse_args()
+    lines = ["# The tape backend: interpreted sweeps against the specialised kernels", "",
+             "Generated by `bench/tape.py`; see its docstring for what each column is.", "",
+             *machine(ROOT), ""]
+    rows = []
+    for path in PROBLEMS:
+        rows += per_sweep(path)
+    lines += ["## 1. Per sweep (warm process)", "",
+              "`build`: `Prepared` (sympy model, code generation or lowering, the backend: "
+              "for numba the load or compile of its kernels); `first`: the first J and ∇J "
+              "(numba: loading the interpreter's or the kernels' machine code); "
+              "`J, ∇J`: `Layout.fun`, median per call; `ratio`: that over numba's; "
+              "`J`: `Layout.cost`.", "",
+              table(["problem", "backend", "steps", "build", "first", "J, ∇J", "ratio",
+                     "J alone", "tape vs numba"], rows), ""]
+    if not args.skip_processes:
+        rows = []
+        for path in PROBLEMS:
+            rows += processes(path, args.runs)
+        lines += ["## 2. Fresh processes: `mpdopt solve FILE --method lbfgs`", "",
+                  "`wall`, `cpu`: the whole process (median of the runs); `compile`: "
+                  "summary.json's `timings.compile_s`; J and iterations from summary.json.",
+                  "", table(["problem", "run", "runs", "wall", "cpu", "compile", "J", "nit"],
+                            rows), ""]
+    (HERE / "tape.md").write_text("\n".join(lines), encoding="utf-8")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
