@@ -33,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import timeit
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -42,7 +43,7 @@ PROBLEMS = [ROOT / "problems" / "cartpole-swingup.toml",
 BACKENDS = ("numpy", "numba", "tape")
 
 sys.path.insert(0, str(HERE))
-from timing import fmt_s, machine, per_call, table  # noqa: E402
+from timing import fmt_s, machine, table  # noqa: E402
 
 #: The command line, with "tape" among the --backend choices where the
 #: installed names do not list it yet.
@@ -52,6 +53,14 @@ CLI = ("import sys, mpdopt_cli.choices as c\n"
        "sys.argv[0] = 'mpdopt'\n"
        "from mpdopt_cli.launch import main\n"
        "main()\n")
+
+
+def per_call(fn, *, repeat: int = 7, min_s: float = 0.2) -> float:
+    """Median CPU seconds per call of ``fn`` (process time: on a shared machine
+    the wall clock also counts the other processes' turns on the cores)."""
+    timer = timeit.Timer(fn, timer=time.process_time)
+    number = max(1, int(min_s / max(timer.timeit(1), 1e-6)))
+    return statistics.median(timer.timeit(number) / number for _ in range(repeat))
 
 
 def per_sweep(path: Path) -> list[list[object]]:
@@ -174,7 +183,7 @@ def main() -> None:
               "`build`: `Prepared` (sympy model, code generation or lowering, the backend: "
               "for numba the load or compile of its kernels); `first`: the first J and ∇J "
               "(numba: loading the interpreter's or the kernels' machine code); "
-              "`J, ∇J`: `Layout.fun`, median per call; `ratio`: that over numba's; "
+              "`J, ∇J`: `Layout.fun`, median CPU time per call; `ratio`: that over numba's; "
               "`J`: `Layout.cost`.", "",
               table(["problem", "backend", "steps", "build", "first", "J, ∇J", "ratio",
                      "J alone", "tape vs numba"], rows), ""]

@@ -44,7 +44,8 @@ class TapeBackend(Backend):
         start = time.perf_counter()
         self.program = model_program(model)
         prog = self.program
-        self._args = (prog.code, prog.table, prog.consts, int(prog.n_reg), prog.has_reset)
+        self._args = (prog.code, prog.table, prog.consts, int(prog.n_reg), prog.has_reset,
+                      prog.lay)
         # where each phase's point residual starts in the packed ``res`` buffer
         self._res = np.concatenate([[0], np.cumsum([ph.n_residual for ph in model.phases])]
                                    ).astype(np.int64)

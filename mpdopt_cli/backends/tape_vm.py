@@ -31,14 +31,24 @@ RHS, VJP, POINT, POINT_GRAD, RESET = 0, 1, 2, 3, 4
 
 
 @njit(cache=True, error_model="numpy")
-def run(code, start, stop, consts, x, u, p, t, reg, out, iu):
+def run(code, start, stop, consts, x, u, p, t, reg, out, iu, lay):
     """Run instructions [start, stop) of ``code`` on (x, u, p, t) into ``out``.
 
     ``reg`` holds the registers, of the dtype of the arithmetic (float64 or
     complex128, as ``out``); ``iu`` is the imaginary unit of that dtype
     (0.0 for float64, 1j for complex128), which the complex-step form of
-    atan2 needs (numpy's arctan2 takes no complex numbers).
+    atan2 needs (numpy's arctan2 takes no complex numbers).  The inputs are
+    written to their registers first, from lay = (first register of x, u,
+    p, t) (:func:`~mpdopt_cli.symbolic.tape.resolve`); code with load
+    instructions reads them from the arguments instead.
     """
+    for j in range(x.shape[0]):
+        reg[lay[0] + j] = x[j]
+    for j in range(u.shape[0]):
+        reg[lay[1] + j] = u[j]
+    for j in range(p.shape[0]):
+        reg[lay[2] + j] = p[j]
+    reg[lay[3]] = t
     for k in range(out.shape[0]):
         out[k] = 0.0
     for k in range(start, stop):
@@ -114,7 +124,7 @@ def run(code, start, stop, consts, x, u, p, t, reg, out, iu):
 
 
 @njit(cache=True, error_model="numpy")
-def forward(code, table, consts, n_reg, has_reset, x0, U, p, T, ts, offs, tw, X, S, K, Ls,
+def forward(code, table, consts, n_reg, has_reset, lay, x0, U, p, T, ts, offs, tw, X, S, K, Ls,
             res, roffs, RO, out, iu):
     """Every phase forward, with the stage tape; the point terms; J.
 
@@ -128,6 +138,8 @@ def forward(code, table, consts, n_reg, has_reset, x0, U, p, T, ts, offs, tw, X,
     n = X.shape[1]
     dt = X.dtype
     reg = np.empty(n_reg, dt)
+    for j in range(consts.shape[0]):
+        reg[j] = consts[j]
     fo = np.empty(n + 1, dt)
     xs = np.empty(n, dt)
     zero = 0.0 * T[0]
@@ -146,7 +158,7 @@ def forward(code, table, consts, n_reg, has_reset, x0, U, p, T, ts, offs, tw, X,
                 X[row, j] = X[row - 1, j]
             if has_reset[i]:
                 run(code, table[i, RESET, 0], table[i, RESET, 1], consts, X[row - 1], U[a], p,
-                    t0, reg, RO[i], iu)
+                    t0, reg, RO[i], iu, lay)
                 for j in range(n):
                     X[row, j] = RO[i, j]
         q = zero
@@ -166,7 +178,7 @@ def forward(code, table, consts, n_reg, has_reset, x0, U, p, T, ts, offs, tw, X,
                 for j in range(n):
                     xs[j] = S[a + k, s, j]
                 run(code, table[i, RHS, 0], table[i, RHS, 1], consts, xs, u, p, t + c * h,
-                    reg, fo, iu)
+                    reg, fo, iu, lay)
                 for j in range(n):
                     K[a + k, s, j] = fo[j]
                 Ls[a + k, s] = fo[n]
@@ -178,7 +190,7 @@ def forward(code, table, consts, n_reg, has_reset, x0, U, p, T, ts, offs, tw, X,
         te = t0 + T[i]
         po = np.empty(1 + roffs[i + 1] - roffs[i], dt)
         run(code, table[i, POINT, 0], table[i, POINT, 1], consts, X[b + i], U[b - 1], p, te,
-            reg, po, iu)
+            reg, po, iu, lay)
         for j in range(roffs[i + 1] - roffs[i]):
             res[roffs[i] + j] = po[1 + j]
         out[i] = q
@@ -191,7 +203,7 @@ def forward(code, table, consts, n_reg, has_reset, x0, U, p, T, ts, offs, tw, X,
 
 
 @njit(cache=True, error_model="numpy")
-def backward(code, table, consts, n_reg, has_reset, U, p, T, ts, offs, tw, X, S, K, Ls, RO,
+def backward(code, table, consts, n_reg, has_reset, lay, U, p, T, ts, offs, tw, X, S, K, Ls, RO,
              gU, out, seeded, seed, tseed, iu):
     """The adjoint of :func:`forward`: dJ/dU into gU, dJ/dT into out[2P:3P].
 
@@ -207,6 +219,8 @@ def backward(code, table, consts, n_reg, has_reset, U, p, T, ts, offs, tw, X, S,
     npar = p.shape[0]
     dt = X.dtype
     reg = np.empty(n_reg, dt)
+    for j in range(consts.shape[0]):
+        reg[j] = consts[j]
     pw = np.empty(npar + n + 1, dt)
     for j in range(npar):
         pw[j] = p[j]
@@ -229,7 +243,7 @@ def backward(code, table, consts, n_reg, has_reset, U, p, T, ts, offs, tw, X, S,
         t0 = starts[i]
         row = a + i
         run(code, table[i, POINT_GRAD, 0], table[i, POINT_GRAD, 1], consts, X[b + i], U[b - 1],
-            p, starts[i + 1], reg, vo, iu)
+            p, starts[i + 1], reg, vo, iu, lay)
         for j in range(n):
             lam[j] += vo[j]
         phu = vo[n:n + m].copy()
@@ -261,7 +275,7 @@ def backward(code, table, consts, n_reg, has_reset, U, p, T, ts, offs, tw, X, S,
                     xs[j] = S[a + k, s, j]
                 pw[npar + n] = w / 6.0 * h
                 run(code, table[i, VJP, 0], table[i, VJP, 1], consts, xs, u, pw,
-                    t0 + (k + c) * h, reg, vo, iu)
+                    t0 + (k + c) * h, reg, vo, iu, lay)
                 for r in range(m):
                     gU[a + k, r] += vo[n + r]
                 for j in range(n):

@@ -301,6 +301,63 @@ def phase_tapes(model, phase) -> dict[str, Tape]:
     return {k: lower(o, model.x, model.u, params, t) for k, (o, params) in outs.items()}
 
 
+#: Instructions whose ``b`` is a register (POWI's is an exponent, ST's ``dst`` an output index).
+BINARY_OPS = frozenset((ADD, SUB, MUL, DIV, POWF, ATAN2))
+_LOADS = frozenset((LX, LU, LP, LT, LC))
+
+
+def resolve(tapes: list[Tape], n: int, m: int, n_p: int):
+    """The tapes with their loads resolved to fixed registers.
+
+    Registers are renumbered so that every constant of ``tapes`` (shared,
+    each value once) and every input have a register of their own:
+    constants from 0, then x (n), u (m), p (n_p, the longest parameter
+    vector of any tape) and t, then each tape's temporaries.  The load
+    instructions disappear: the interpreter's caller writes the constants
+    once per sweep and :func:`~mpdopt_cli.backends.tape_vm.run` the inputs
+    once per call, which on the examples removed a fifth of the
+    instructions.
+
+    Returns
+    -------
+    codes : list of ndarray, each (K_i, 4), int32
+    consts : ndarray, float64
+        The constants, register k holding consts[k].
+    n_reg : int
+    lay : ndarray, shape (4,), int64
+        First register of x, u, p and t.
+    """
+    index: dict[float, int] = {}
+    for tape in tapes:
+        for c in tape.consts.tolist():
+            index.setdefault(c, len(index))
+    nc = len(index)
+    lay = np.array([nc, nc + n, nc + n + m, nc + n + m + n_p], np.int64)
+    fixed = nc + n + m + n_p + 1
+    load_base = {LX: lay[0], LU: lay[1], LP: lay[2], LT: lay[3]}
+    codes, n_reg = [], fixed
+    for tape in tapes:
+        alias: dict[int, int] = {}
+        rows = []
+        for op, d, a, b in tape.code.tolist():
+            if op == LC:
+                alias[d] = index[float(tape.consts[a])]
+            elif op in load_base:
+                alias[d] = int(load_base[op]) + (a if op != LT else 0)
+            elif op == ST:
+                rows.append((ST, d, alias.get(a, a + fixed), 0))
+            elif op == POWI:
+                rows.append((POWI, d + fixed, alias.get(a, a + fixed), b))
+            elif op in BINARY_OPS:
+                rows.append((op, d + fixed, alias.get(a, a + fixed), alias.get(b, b + fixed)))
+            else:
+                rows.append((op, d + fixed, alias.get(a, a + fixed), 0))
+        codes.append(np.array(rows, np.int32).reshape(-1, 4))
+        n_reg = max(n_reg, fixed + tape.n_reg)
+    consts = np.array(sorted(index, key=index.get), float)
+    return codes, consts, n_reg, lay
+
+
 @dataclass
 class Program:
     """Every function of every phase of a model in one instruction array.
@@ -308,13 +365,16 @@ class Program:
     Attributes
     ----------
     code : ndarray, shape (K, 4), int32
+        The resolved instructions (:func:`resolve`): no loads.
     consts : ndarray, float64
+        Register k holds consts[k] (written once per sweep).
     table : ndarray, shape (P, len(KINDS), 2), int64
         [start, stop) of each function's instructions in ``code``; (0, 0)
         for a phase without a reset.
     n_reg : int
-        Registers of the largest function.
     has_reset : ndarray, shape (P,), bool
+    lay : ndarray, shape (4,), int64
+        First register of x, u, p and t.
     """
 
     code: np.ndarray
@@ -322,11 +382,12 @@ class Program:
     table: np.ndarray
     n_reg: int
     has_reset: np.ndarray
+    lay: np.ndarray
 
     def to_json(self) -> dict:
         return {"code": self.code.ravel().tolist(), "consts": self.consts.tolist(),
                 "table": self.table.ravel().tolist(), "n_reg": self.n_reg,
-                "has_reset": self.has_reset.astype(int).tolist()}
+                "has_reset": self.has_reset.astype(int).tolist(), "lay": self.lay.tolist()}
 
     @classmethod
     def from_json(cls, data: dict) -> "Program":
@@ -334,29 +395,27 @@ class Program:
         return cls(code=np.array(data["code"], np.int32).reshape(-1, 4),
                    consts=np.array(data["consts"], float),
                    table=np.array(data["table"], np.int64).reshape(len(has), len(KINDS), 2),
-                   n_reg=int(data["n_reg"]), has_reset=has)
+                   n_reg=int(data["n_reg"]), has_reset=has,
+                   lay=np.array(data["lay"], np.int64).reshape(4))
 
 
-def assemble(phases: list[dict[str, Tape]]) -> Program:
-    """Concatenate the tapes of every phase, renumbering the constants."""
-    code, consts, n_reg = [], [], 1
+def assemble(phases: list[dict[str, Tape]], n: int, m: int, n_p: int) -> Program:
+    """Every phase's tapes in one program, loads resolved (:func:`resolve`).
+
+    ``n_p``: the longest parameter vector of any tape (p and the vjp's
+    weights).
+    """
+    slots = [(i, j, tapes[kind]) for i, tapes in enumerate(phases)
+             for j, kind in enumerate(KINDS) if kind in tapes]
+    codes, consts, n_reg, lay = resolve([t for _, _, t in slots], n, m, n_p)
     table = np.zeros((len(phases), len(KINDS), 2), np.int64)
     start = 0
-    for i, tapes in enumerate(phases):
-        for j, kind in enumerate(KINDS):
-            tape = tapes.get(kind)
-            if tape is None:
-                continue
-            c = tape.code.copy()
-            c[c[:, 0] == LC, 2] += len(consts)
-            consts.extend(tape.consts.tolist())
-            code.append(c)
-            table[i, j] = (start, start + len(c))
-            start += len(c)
-            n_reg = max(n_reg, tape.n_reg)
-    return Program(code=np.concatenate(code) if code else np.zeros((0, 4), np.int32),
-                   consts=np.array(consts, float), table=table, n_reg=n_reg,
-                   has_reset=np.array(["reset" in t for t in phases], bool))
+    for (i, j, _), c in zip(slots, codes):
+        table[i, j] = (start, start + len(c))
+        start += len(c)
+    return Program(code=np.concatenate(codes) if codes else np.zeros((0, 4), np.int32),
+                   consts=consts, table=table, n_reg=n_reg,
+                   has_reset=np.array(["reset" in t for t in phases], bool), lay=lay)
 
 
 def model_program(compiled) -> Program:
@@ -383,6 +442,6 @@ def model_program(compiled) -> Program:
     tapes: list[dict[str, Tape]] = []
     for i, ph in enumerate(model.phases):
         tapes.append(tapes[bodies[i]] if bodies[i] != i else phase_tapes(model, ph))
-    program = assemble(tapes)
+    program = assemble(tapes, model.n, model.m, len(model.p) + model.n + 1)
     write_json(name, program.to_json())
     return program

@@ -147,13 +147,24 @@ EXPRS = [
 ]
 
 
-def _run(tape, x, t=0.3):
+def _run(code, consts, n_reg, lay, x, t=0.3):
     dtype = np.asarray(x).dtype
-    out = np.empty(tape.n_out, dtype)
-    reg = np.empty(tape.n_reg, dtype)
-    tape_vm.run(tape.code, 0, len(tape.code), tape.consts, np.asarray(x), np.zeros(0, dtype),
-                np.zeros(0, dtype), dtype.type(t), reg, out, 1j if dtype.kind == "c" else 0.0)
+    out = np.empty(len(EXPRS), dtype)
+    reg = np.zeros(n_reg, dtype)
+    reg[:len(consts)] = consts  # the constants' registers of resolved code
+    tape_vm.run(code, 0, len(code), consts, np.asarray(x), np.zeros(0, dtype),
+                np.zeros(0, dtype), dtype.type(t), reg, out, 1j if dtype.kind == "c" else 0.0,
+                lay)
     return out
+
+
+def _both(tape):
+    """The tape as lowered (loads; its inputs copied to spare registers) and resolved."""
+    spare = tape.n_reg
+    codes, consts, n_reg, lay = tp.resolve([tape], 2, 0, 0)
+    return [(tape.code, tape.consts, spare + 3, np.array([spare, spare + 2, spare + 2,
+                                                          spare + 2])),
+            (codes[0], consts, n_reg, lay)]
 
 
 @pytest.mark.parametrize("x", [(0.4, -0.9), (-0.6, 1.3)])
@@ -163,12 +174,15 @@ def test_every_instruction_value_and_complex_step(x):
     assert set(tp.OPCODE_NAMES) - ops == {tp.LU, tp.LP}  # every instruction is exercised
     point = {X[0]: x[0], X[1]: x[1], TS: 0.3}
     want = np.array([float(e.subs(point)) for e in EXPRS])
-    got = _run(tape, np.array(x))
-    assert np.allclose(got, want, rtol=1e-14, atol=1e-15)
     eps = 1e-30
-    got_d = _run(tape, np.array([x[0] + 1j * eps, x[1]])).imag / eps
     want_d = np.array([float(sp.diff(e, X[0]).subs(point)) for e in EXPRS])
-    assert np.allclose(got_d, want_d, rtol=1e-13, atol=1e-15)
+    resolved = _both(tape)[1][0]
+    assert not set(resolved[:, 0].tolist()) & {tp.LX, tp.LU, tp.LP, tp.LT, tp.LC}
+    for args in _both(tape):
+        got = _run(*args, np.array(x))
+        assert np.allclose(got, want, rtol=1e-14, atol=1e-15)
+        got_d = _run(*args, np.array([x[0] + 1j * eps, x[1]])).imag / eps
+        assert np.allclose(got_d, want_d, rtol=1e-13, atol=1e-15)
 
 
 def test_unsupported_node_is_refused():
