@@ -91,6 +91,10 @@ def test_guard_is_the_two_contact_normal_force(rover):
         assert np.sign(free) == np.sign(N)
         signs.append(np.sign(N))
     assert min(signs) < 0 < max(signs)             # both sides of the lift-off were tried
+    # statics: at rest with no voltage the tip carries half the arm's weight
+    th0 = 5 * math.pi / 9
+    assert g(th0, 0.0, 0.0, 0.0, 0.0) / (2 * P["L"] * math.sin(th0)) == pytest.approx(
+        P["Mp"] * P["g"] / 2, rel=1e-12)
 
 
 #: Compliant ground under the follower wheel: stiffness (N/m).
@@ -103,13 +107,15 @@ def test_compliant_contact_lifts_where_the_guard_crosses_zero(rover):
     The ground pushes with N_c = max(0, K d + D d') on a penetration
     d = 2 L (cos θ0 - cos θ) (the follower wheel touches at θ0 = 5π/9), D
     critical for the arm's effective inertia a_eff = a - b² cos² θ0 / c on the
-    angular stiffness K_θ = K (2 L sin θ0)², ω = sqrt(K_θ / a_eff).  Such a
-    contact follows a force that falls linearly with the lag 2/ω of a
-    critically damped second-order system on a ramp, so the compliant
-    lift-off (N_c reaching 0) is within 3/ω of the rigid one; ω ≈ 850 rad/s
-    here (3/ω ≈ 3.5 ms).  Leaving out the wheels' coupling term of the
-    normal force (N = A / (2 L sin θ)) moves the zero by more than three
-    times that.
+    angular stiffness K_θ = K (2 L sin θ0)², ω = sqrt(K_θ / a_eff).  The
+    spring-damper force differs from the rigid contact's by the arm's
+    inertia times the deflection's acceleration; the deflection follows the
+    slowly varying load with the settling time ~1/ω of a critically damped
+    oscillator, so the compliant lift-off (N_c reaching 0) lies within a few
+    1/ω of the rigid one: 3/ω ≈ 3.5 ms here (ω ≈ 850 rad/s; measured: the
+    two agree to the 0.05 ms grid on which N_c is sampled).  Leaving out the
+    wheels' coupling term of the normal force (N = A / (2 L sin θ)) moves
+    the zero by 28 ms, more than three times the tolerance.
     """
     P, g = rover
     th0 = 5 * math.pi / 9
@@ -162,6 +168,7 @@ def test_compliant_contact_lifts_where_the_guard_crosses_zero(rover):
     forces = np.array([contact(*sol.sol(t)[:2]) for t in ts])
     t_c = ts[np.argmax(forces <= 0.0)]
     assert forces[0] > 0.0 and forces[-1] == 0.0
+    print(f"rigid lift-off {t_star:.6f} s, compliant {t_c:.6f} s, 3/omega {3 / omega:.2e} s")
     assert abs(t_c - t_star) <= 3 / omega, (t_c, t_star, 3 / omega)
     # after it the arm rises: θ below θ0
     assert sol.sol(t_star + 0.1)[0] < th0 - 1e-3
@@ -172,4 +179,5 @@ def test_compliant_contact_lifts_where_the_guard_crosses_zero(rover):
                 - (P["k"] / P["R"]) * (volts(t) - P["k"] * dphi(t)))
 
     t_wrong = brentq(uncoupled, 0.0, 3.0, xtol=1e-14)
+    print(f"without the coupling term {t_wrong:.6f} s")
     assert abs(t_wrong - t_star) > 3 * (3 / omega)
