@@ -120,8 +120,8 @@ class Controller:
     problem : Problem
         With its ``[mpc]`` table (checked by :func:`~mpdopt_cli.spec.mpc.check_mpc`).
     sample_phases : list of int
-        The phases the loop samples in (shrinking mode): a prepared problem
-        is built for each phase suffix here, before the loop.
+        The phases the loop samples in: a prepared problem is built for each
+        phase suffix here, before the loop.
     max_iter : int, optional
         Iterations per sample (default ``[mpc] max_iter``).
     """
@@ -147,9 +147,8 @@ class Controller:
         self.smoothing = prep.smoothing
         backend = prep.backend.name
         self.preps = {0: prep}
-        if self.mode == "shrinking":
-            for j in sorted(set(sample_phases) - {0}):
-                self.preps[j] = api.Prepared(suffix_problem(problem, j), backend)
+        for j in sorted(set(sample_phases) - {0}):  # (receding: the plant's phases, when it
+            self.preps[j] = api.Prepared(suffix_problem(problem, j), backend)  # switches)
         self.compile_s = sum(p.compile_s for k, p in self.preps.items() if k)
         # The method's first-call work (ddp's stagewise kernels) on every base
         # layout now, so each restart shares it and the loop compiles nothing.

@@ -75,6 +75,8 @@ class _Sim:
         self.us: list[np.ndarray] = []
         self.phases: list[int] = []  # the phase of every step
         self.last_u = None
+        #: (row of x+ in xs, x-) at each switch whose reset moved the state
+        self.jumps: list[tuple[int, np.ndarray]] = []
 
     def step(self, u: np.ndarray, t: float, h: float, phase: int) -> None:
         self.x, dq = self.plant.advance(self.x, u, t, h, phase)
@@ -96,6 +98,19 @@ class _Sim:
         self.xs.append(self.x.copy())
         return hit
 
+    def jump(self, x_plus: np.ndarray) -> None:
+        """The next phase starts at ``x_plus`` (its reset of the current state), here.
+
+        The steps keep one row per node (x+, where the next phase's steps
+        start); :meth:`trajectory` also shows x- there, as ``trajectory.csv``
+        shows a switch in two rows.
+        """
+        x_plus = np.asarray(x_plus, float)
+        if not np.array_equal(x_plus, self.x):
+            self.jumps.append((len(self.xs) - 1, self.x.copy()))
+        self.x = x_plus.copy()
+        self.xs[-1] = self.x.copy()
+
     def disturb(self, w: np.ndarray) -> None:
         self.x[:len(w)] += w
         self.xs[-1] = self.x.copy()
@@ -110,13 +125,18 @@ class _Sim:
         return self.q + self.point + self.plant.time_weight * self.t[-1]
 
     def trajectory(self) -> Trajectory:
-        X = np.array(self.xs)
+        X, T = np.array(self.xs), np.array(self.t)
         n = self.plant.n_user
+        U = None if self.smoothing else (
+            np.array(self.us + self.us[-1:]) if self.us else np.zeros((len(X), 0)))
+        for row, x_minus in reversed(self.jumps):  # x- before x+, at the same time
+            X = np.insert(X, row, x_minus, axis=0)
+            T = np.insert(T, row, T[row])
+            if U is not None:  # the control held up to the switch
+                U = np.insert(U, row, U[max(row - 1, 0)], axis=0)
         if self.smoothing:
             U = X[:, n:]
-        else:
-            U = np.array(self.us + self.us[-1:]) if self.us else np.zeros((len(X), 0))
-        return Trajectory(t=np.array(self.t), x=X[:, :n], u=U)
+        return Trajectory(t=T, x=X[:, :n], u=U)
 
 
 def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = None,
@@ -163,10 +183,10 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
     mpc = check_mpc(problem)
     if prep is None:
         prep = api.prepare(problem, backend=backend)
-    if any(getattr(ph, "guard", None) is not None for ph in problem.phases):
-        from .guarded import run_guarded
-        return run_guarded(problem, prep, seed=seed, max_iter=max_iter, progress=progress,
-                           replay=replay, timings=timings, started=started)
+    from .switched import has_decided_end, run_switched
+    if has_decided_end(problem):  # a guard's crossing or a commanded switch ends a phase
+        return run_switched(problem, prep, seed=seed, max_iter=max_iter, progress=progress,
+                            replay=replay, timings=timings, started=started)
     seed = mpc.plant.seed if seed is None else int(seed)
     plan_grid = schedule(problem)
     plant = Plant(prep, problem)
@@ -390,6 +410,18 @@ def _replay(plant: Plant, smoothing: bool, first, grid, process, ends_phase, Ts,
 def _plan_trajectory(plan, nu: int, smoothing: bool) -> Trajectory | None:
     if plan is None:
         return None
+    per_x = getattr(plan, "per_x", None)
+    if per_x is not None:  # every phase's nodes: a switch in two rows, x- and x+
+        t, X, U, start = [], [], [], 0.0
+        for Xi, Ui, Ti in zip(per_x, plan.per_phase, plan.durations):
+            N = len(Ui)
+            t.append(start + Ti / N * np.arange(N + 1))
+            X.append(np.asarray(Xi, float))
+            U.append(np.vstack([Ui, Ui[-1:]]))
+            start += Ti
+        X = np.vstack(X)
+        return Trajectory(t=np.concatenate(t), x=X[:, :nu],
+                          u=X[:, nu:] if smoothing else np.vstack(U))
     t = np.concatenate([[0.0], np.cumsum(plan.h)])
     X = np.asarray(plan.X, float)
     U = X[:, nu:] if smoothing else np.vstack([plan.U, plan.U[-1:]])

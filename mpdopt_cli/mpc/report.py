@@ -25,8 +25,8 @@ import numpy as np
 
 from ..report.animation import ANIMATION_NAME, render_animation
 from ..report.figures import _state_bounds
-from ..report.figures import (TIME_LABEL, axis_label, new_figure, plain_label,
-                              save_figure)
+from ..report.figures import (BOUNDARY_STYLE, GUARD_STYLE, TIME_LABEL, axis_label,
+                              new_figure, plain_label, save_figure)
 from ..report.folder import (_animation_table, _clean_stale_siblings, _draw,
                              _swap_into_place, check_results_folder, held_signals)
 from ..report.summary import SUMMARY_NAME, json_safe
@@ -177,13 +177,26 @@ def _overlay(ax, result: MpcResult, column, *, steps: bool) -> None:
             ax.plot(traj.t[finite], column(traj)[finite], label=label, **kw)
 
 
+#: Legend entries of the plant's decided switches (section 7's guard, section 5's commanded).
+SWITCH_LABELS = {"guard": "guard", "switch": "switch"}
+
+
 def _finish(fig, axes, result: MpcResult, what: str) -> None:
     t_end = float(result.t[-1]) if len(result.t) else 1.0
     axes[0].set_xlim(0.0, t_end if t_end > 0 else 1.0)
-    for ph in result.phases[:-1]:
-        if 0 < ph.t_end < t_end:
+    decided = list(zip(result.switch_times or [], result.switch_kinds or []))
+    for ph in result.phases[:-1]:  # a fixed duration's end: dashed, as in states.png
+        if 0 < ph.t_end < t_end and not any(abs(ph.t_end - ts) <= 1e-12 for ts, _ in decided):
             for ax in axes:
-                ax.axvline(ph.t_end, color="0.45", linestyle="--", linewidth=0.9)
+                ax.axvline(ph.t_end, **BOUNDARY_STYLE)
+    # The plant's own switch times, dotted (states.png's style for a guard),
+    # one legend entry per kind.
+    labelled = set()
+    for ts, kind in decided:
+        for k, ax in enumerate(axes):
+            label = SWITCH_LABELS.get(kind, kind) if k == 0 and kind not in labelled else None
+            ax.axvline(ts, **GUARD_STYLE, label=label)
+        labelled.add(kind)
     fig.suptitle(plain_label(f"{result.problem}: {what} ({result.mode}, Ts = "
                              f"{result.sample_time:g} s, seed {result.seed})", 90))
     axes[0].legend(fontsize=8, ncols=4, loc="best", framealpha=0.8)

@@ -99,8 +99,13 @@ class MpcResult:
     constraints: list[dict[str, Any]] | None = None
     constraint_state_bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     constraint_tol: float | None = None
-    #: The plant's guard crossings, seconds (None: the problem has no guard).
+    #: The plant's switches whose time was a decision, seconds (None: the
+    #: problem has no such phase end): a guard's crossing or a commanded switch.
     switch_times: list[float] | None = None
+    #: Per switch time: "guard" (the plant's crossing) or "switch" (the plan's time).
+    switch_kinds: list[str] | None = None
+    #: The same switches of the open-loop replay.
+    open_loop_switch_times: list[float] | None = None
 
     @property
     def samples(self) -> int:
@@ -153,7 +158,8 @@ class MpcResult:
             **({"constraints": self.constraints} if self.constraints is not None else {}),
             **({"constraint_tol": self.constraint_tol}
                if self.constraint_tol is not None else {}),
-            **({"switch_times": [float(v) for v in self.switch_times]}
+            **({"switch_times": [float(v) for v in self.switch_times],
+                "switch_kinds": list(self.switch_kinds or [])}
                if self.switch_times is not None else {}),
             "solve_time_s": self.solve_time_stats(),
             "first_solve_s": float(self.first_solve_s),

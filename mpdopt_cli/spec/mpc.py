@@ -113,10 +113,12 @@ def check_mpc(problem: Any) -> Mpc:
     ------
     ProblemError
         No ``[mpc]`` table; an unknown state or parameter name; an expression
-        that does not parse or names something unknown; optimised durations;
-        a sample time that is not a whole number of steps, a phase boundary
-        that is not a sample time, or a duration that is not a whole number
-        of samples (each naming the key concerned).
+        that does not parse or names something unknown; a sample time that
+        is not a whole number of steps, a phase boundary that is not a
+        sample time, or a duration that is not a whole number of samples
+        (where no phase's end is a decision); with a guard or an optimised
+        duration, what :func:`_check_decided` refuses (each naming the key
+        concerned).
     """
     file = problem.source
     mpc = getattr(problem, "mpc", None)
@@ -137,47 +139,61 @@ def check_mpc(problem: Any) -> Mpc:
             if name not in names:
                 raise _unknown(kind, name, names, f"mpc.plant.{key}.{name}", file)
     plant_values(problem)  # every expression parses, every value is finite
-    guarded = False
-    for i, ph in enumerate(problem.phases):
-        if getattr(ph, "guard", None) is not None:
-            # the plant ends the phase at its guard's crossing (section 7)
-            guarded = True
-            continue
-        if ph.optimize_duration:
-            raise ProblemError("`mpdopt mpc` runs on fixed phase durations; optimised "
-                               "durations are not supported in the loop",
-                               file=file, path=f"phases[{i}].optimize_duration",
-                               hint="set optimize_duration = false (e.g. with --set) and "
-                                    "the duration found by `mpdopt solve`")
-    if guarded:
-        _check_guarded(problem, mpc)
+    if any(getattr(ph, "guard", None) is not None or ph.optimize_duration
+           for ph in problem.phases):
+        # a guard's crossing (the plant's) or a commanded switch (the plan's) ends a phase
+        _check_decided(problem, mpc)
     else:
         _check_grid(problem, mpc)
     return mpc
 
 
-def _check_guarded(problem: Any, mpc: Mpc) -> None:
-    """What the closed loop of a guarded problem runs on (shrinking, no smoothing, no gains).
+def _check_decided(problem: Any, mpc: Mpc) -> None:
+    """What the loop of a problem with a decided phase end runs on.
 
-    The plant's switches are its own, so no grid condition applies: the loop
-    samples every Ts and ends where the plant's last phase ends.
+    A phase whose end is a decision ends where the plant's guard crosses
+    zero or where the latest plan says, so no grid condition applies: the
+    controls are applied by time.  Shrinking: the loop ends where the
+    plant's last phase ends (``duration`` cannot be set).  Receding: it runs
+    ``duration`` (a whole number of samples); ``horizon`` is refused (once
+    the plant has left a phase, what the remaining phases should sum to is
+    not the file's).  Feedback gains through a guard need ddp through its
+    reset and its guard's equality, which it does not take yet.
     """
     file = problem.source
-    if mpc.mode != "shrinking":
-        raise ProblemError("a problem with a guard runs in the loop in shrinking mode only "
-                           "(the horizon ends with the plant's last phase)",
-                           file=file, path="mpc.mode", hint='set mode = "shrinking"')
-    if mpc.duration is not None:
-        raise ProblemError("with a guard the loop ends where the plant's last phase ends; "
-                           "`duration` cannot be set", file=file, path="mpc.duration",
-                           hint="remove mpc.duration")
-    if mpc.feedback:
-        raise ProblemError("feedback gains are not applied across a guard's switch",
-                           file=file, path="mpc.feedback", hint="set feedback = false")
-    if problem.smoothing_enabled:
-        raise ProblemError("a problem with a guard runs in the loop without control "
-                           "smoothing", file=file, path="smoothing.enabled",
-                           hint="set smoothing.enabled = false")
+    names = problem.phase_names
+    Ts = mpc.sample_time
+    if mpc.mode == "shrinking" and mpc.duration is not None:
+        raise ProblemError("the loop ends where the plant's last phase ends (a phase's end "
+                           "is a decision here: a guard or an optimised duration); "
+                           "`duration` cannot be set in shrinking mode", file=file,
+                           path="mpc.duration", hint='remove mpc.duration, or use '
+                                                     'mode = "receding"')
+    if mpc.mode == "receding":
+        if problem.horizon is not None:
+            raise ProblemError("in receding mode the durations cannot be held to a "
+                               "`horizon` (the phases the plant has left are dropped, and "
+                               "what the others should sum to is not the file's)",
+                               file=file, path="horizon",
+                               hint='remove horizon, or use mode = "shrinking"')
+        duration = (math.fsum(ph.duration for ph in problem.phases) if mpc.duration is None
+                    else mpc.duration)
+        samples = _whole(duration / Ts)
+        if samples is None:
+            raise ProblemError(f"the duration {duration!r} s is not a whole number of "
+                               f"samples (Ts = {Ts!r} s)", file=file,
+                               path="mpc.duration" if mpc.duration is not None
+                               else "mpc.sample_time")
+        if samples > MAX_SAMPLES:
+            raise ProblemError(f"{samples:,} samples; at most {MAX_SAMPLES:,}", file=file,
+                               path="mpc.sample_time")
+    for i, ph in enumerate(problem.phases):
+        if mpc.feedback and getattr(ph, "guard", None) is not None:
+            raise ProblemError(f"feedback gains come from the ddp method, which does not "
+                               f"yet solve through the guard of phase '{names[i]}' (its "
+                               "equality is a hard constraint on an optimised duration, "
+                               "and a reset may follow it)", file=file, path="mpc.feedback",
+                               hint="set feedback = false")
 
 
 def _check_grid(problem: Any, mpc: Mpc) -> None:

@@ -202,16 +202,6 @@ def test_closed_loop_through_a_bounce_beats_the_replay_under_a_mismatched_e(tmp_
     assert summary["switch_times"] == pytest.approx(result.switch_times, abs=1e-12)
 
 
-def test_a_guard_in_receding_mode_is_bad_input():
-    from mpdopt_cli.errors import ProblemError
-    from mpdopt_cli.spec.mpc import check_mpc
-
-    text = loop_text().replace("max_iter = 30\n", 'max_iter = 30\nmode = "receding"\n')
-    with pytest.raises(ProblemError) as err:
-        check_mpc(_problem(text))
-    assert err.value.path == "mpc.mode"
-
-
 def test_states_and_controls_figures_mark_the_guarded_switch(tmp_path, monkeypatch):
     from mpdopt_cli.report import figures
 
