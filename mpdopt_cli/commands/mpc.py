@@ -205,6 +205,13 @@ def mpc_table(result, folder, records: list[dict[str, Any]] | None = None):
         unmet = int(result.samples - sum(bool(c) for c in result.converged))
         if unmet:
             rows.append(("  samples not converged", str(unmet)))
+    if result.switch_times:  # the plant's own switch times (a guard's, or the plan's)
+        opened = result.open_loop_switch_times
+        rows.append(("plant switches", ", ".join(
+            f"{t:.6g} s ({kind})" for t, kind in zip(result.switch_times,
+                                                     result.switch_kinds or []))
+            + ("" if not opened else
+               "; replay " + ", ".join(f"{t:.6g} s" for t in opened))))
     stats = result.solve_time_stats()
     if stats["median"] is not None:
         rows.append(("solve per sample", f"median {stats['median'] * 1e3:.3g} ms, p95 "
