@@ -23,8 +23,9 @@ phases dropped, the phase's reset already applied), t absolute:
 
 In receding mode the problem is the file's from the plant's phase on,
 started at t_s: a fixed phase is its file duration from t_s, so the plant
-leaves it only where a sample is longer than it, and the last phase never
-ends (its end recedes); the loop runs ``[mpc] duration``.  In shrinking mode
+leaves it only where a sample is longer than it, and the last phase ends
+only by its guard (otherwise its end recedes, its duration, optimised or
+not, the file's from t_s); the loop runs ``[mpc] duration``.  In shrinking mode
 the loop ends where the plant's last phase ends.
 
 The plan's controls are applied by time from the start of each phase: the
@@ -192,7 +193,7 @@ def _horizon(problem, st: _State, t_s: float, warm: Plan | None, receding: bool)
                 durations[i] = float(np.clip(warm.durations[j + i - warm.first], lo, hi))
     ph = phases[0]
     last = len(phases) == 1
-    if receding and last:
+    if receding and last and ends[0] != "guard":
         # the problem as written from t_s: the horizon's end recedes
         if ends[0] is not None and warm is not None and warm.first == j:
             lo, hi = bounds[0]
