@@ -207,6 +207,14 @@ def test_feedback_gains_between_samples(tmp_path):
         assert abs(tr.u[i + 1, 0] - 0.5) > 1e-4  # the gain did act
         checked += 1
     assert checked >= 4
+    # across the plant's switch within a sample the plan's controls apply as
+    # they are: "fast" holds the plan's u = -b λ = 1 though the plant's x
+    # there is not the plan's (its gain, -b / (1/Q + b² R), would move it)
+    (t_switch,) = loop.switch_times
+    s = int(np.flatnonzero(loop.t <= t_switch)[-1])
+    inside = (tr.t >= t_switch) & (tr.t < loop.t[s + 1] - 1e-12)
+    assert inside.sum() >= 2
+    np.testing.assert_allclose(tr.u[inside, 0], 1.0, rtol=0, atol=1e-7)
 
 
 @pytest.mark.parametrize("mpc, key, words, kw", [
