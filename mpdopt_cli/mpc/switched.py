@@ -105,7 +105,10 @@ def _plan_of(layout, result, steps, first: int, smoothing: bool, t0: float) -> P
 
 
 def _control(plan: Plan, phase: int, since: float, t_anchor: float):
-    """(the plan's control of ``phase`` at ``since`` s after its anchor, its step, the next change)."""
+    """The plan's control of ``phase`` at ``since`` s after its anchor.
+
+    Returns (the control, its step k, the time of the next change).
+    """
     U = plan.per_phase[phase - plan.first]
     N = len(U)
     h = plan.durations[phase - plan.first] / N
@@ -144,7 +147,10 @@ class _Feedback:
 
 def _advance(sim, st: _State, plan: Plan, anchors: dict[int, float], t: float, t_to: float,
              plant: Plant, ends: list[str | None], receding: bool, feedback=None) -> float:
-    """Run the plant from ``t`` to ``t_to`` (or its end) under ``plan``; returns where it stopped."""
+    """Run the plant from ``t`` to ``t_to`` (or its end) under ``plan``.
+
+    Returns (where it stopped, the first control applied).
+    """
     P = len(ends)
     first_u = None
     while t < t_to - 1e-12 and not st.done:

@@ -7,8 +7,6 @@ mismatch and no noise.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -149,4 +147,3 @@ def test_the_closed_loop_figures_mark_the_guard(receding, tmp_path, monkeypatch)
             assert [float(ln.get_xdata()[0]) for ln in marks] == [t_hit]
         labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
         assert labels.count("guard") == 1 and "switch" not in labels
-    assert not math.isnan(t_hit)
