@@ -62,11 +62,13 @@ class Mpc(_Table):
 
     sample_time: float = Field(gt=0, allow_inf_nan=False, strict=True, description=(
         "Ts > 0, seconds: the controller re-plans every Ts; a whole number of steps "
-        "of every phase it samples in."))
+        "of every phase it samples in (no grid condition where a phase's end is a "
+        "decision: a guard or an optimised duration)."))
     duration: float | None = Field(None, gt=0, allow_inf_nan=False, strict=True,
                                    description=(
         "Simulated time, seconds, a whole number of samples; default the problem's "
-        "horizon (shrinking mode: at most the horizon)."))
+        "horizon (shrinking mode: at most the horizon; with a guard or an optimised "
+        "duration the shrinking loop ends with the plant's last phase and this is unset)."))
     mode: Literal["shrinking", "receding"] = Field("shrinking", description=(
         '"shrinking": the end time is fixed and the horizon shrinks (finished phases '
         'dropped); "receding": every sample solves the whole problem from its time.'))
