@@ -34,6 +34,16 @@ with the very same arithmetic):
 ``rollout``
     The nonlinear forward pass u_k = clip(ū_k + α k_k + K_k (x_k − x̄_k)),
     returning J of the new trajectory with the arithmetic of the sweep.
+
+A phase that starts with a reset x⁺ = R(x⁻, t_s) makes the previous phase's
+last step the map x⁺ = R(F_k(x_k, u_k), t_s): between the two phases' stage
+kernels the horizon's kernels pass the adjoint back through R_xᵀ
+(``reset_adjoint_{i}``), then compose that step's A_k, B_k with R_x (and
+R_t on the durations), add λ⁺ᵀR_t to its duration terms and the reset's
+curvature D_Fᵀ∇²(λ⁺ᵀR)D_F to its Hessian (``reset_compose_{i}``,
+:data:`.stage_kernels.RESET`); the step's own A_k, B_k are kept (``Apre``,
+``Bpre``) for node terms at x⁻.  A model without resets gets none of this
+code (its generated module does not change).
 """
 
 from __future__ import annotations
@@ -47,7 +57,7 @@ from ..symbolic.codegen import source_hash
 from ..symbolic.compile import second_order_source
 from .numba_backend import body_aliases, phase_bodies, residual_offsets, rk4_step
 from .riccati import sized_riccati
-from .stage_kernels import CONGRUENCE, REAL, REFERENCE
+from .stage_kernels import CONGRUENCE, REAL, REFERENCE, RESET
 
 
 def _horizon_source(model) -> str:
@@ -59,14 +69,21 @@ def _horizon_source(model) -> str:
     """
     P = len(model.phases)
     r = residual_offsets(model)
+    resets = reset_phases(model)
+    # with resets, the steps that end a phase before one keep their own
+    # tangents in Apre, Bpre (P, na, na) and (P, na, m), row i for phase i
+    pre = ", Apre, Bpre" if resets else ""
     data = []
     # the real kernel and its complex-step reference, each over all phases backwards
     for name, phase_kernel in (("stage_data", "stage_data"), ("stage_data_real", "stage_real")):
         # seed (nodes, n): ∂/∂x of node terms of J at every node (rows as X),
         # entering the adjoint; the unseeded form passes zeros
         data += ['@njit(cache=True, error_model="numpy")',
-                 f"def {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, seed):",
+                 f"def {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, seed{pre}):",
                  "    lam = np.zeros(X.shape[1])"]
+        if resets:
+            data += ["    n = X.shape[1]", "    R = np.empty(n)", "    Rx = np.empty((n, n))",
+                     "    Rt = np.empty(n)", "    lamp = np.empty(n)"]
         for i in range(P - 1, -1, -1):
             # the phase index as np.int64: a bare literal would make numba
             # compile the shared kernel once per index
@@ -74,20 +91,39 @@ def _horizon_source(model) -> str:
                      f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, ts, lam, "
                      f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}), "
                      f"seed[a + {i}:b + {i + 1}])"]
-        data += ["    return lam", "", "",
-                 '@njit(cache=True, error_model="numpy")',
-                 # ts, the absolute start time, last and optional: callers
-                 # that predate it keep their signature
-                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
-                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
-                 "np.zeros(X.shape))", "", ""]
+            if i + 1 in resets:  # phase i's last step maps through phase i+1's reset
+                data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i + 1)),
+                         f"    reset_compose_{i + 1}(X[b + {i}], U[b], p, tsw, b - 1, A, B, H, gx, "
+                         f"Rx, Rt, lamp, Apre[{i}], Bpre[{i}])"]
+            if i in resets:
+                data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i)),
+                         f"    reset_adjoint_{i}(X[a + {i - 1}], U[a], p, tsw, lam, R, Rx, Rt, "
+                         "lamp)"]
+        data += ["    return lam", "", ""]
+        if resets:
+            data += ['@njit(cache=True, error_model="numpy")',
+                     f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts, Apre, Bpre):",
+                     f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
+                     "np.zeros(X.shape), Apre, Bpre)", "", ""]
+        else:
+            data += ['@njit(cache=True, error_model="numpy")',
+                     # ts, the absolute start time, last and optional: callers
+                     # that predate it keep their signature
+                     f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
+                     f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
+                     "np.zeros(X.shape))", "", ""]
     roll = ['@njit(cache=True, error_model="numpy")',
             "def rollout(x0, ts, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
             f"    n = {model.n}", f"    m = {model.m}", "    ub = np.empty((1, m))",
             "    xs = np.empty(n)", "    ks = np.empty((4, n))",
             "    J = 0.0", "    t0 = ts"]
+    if resets:
+        roll += ["    R = np.empty(n)", "    Rx = np.empty((n, n))", "    Rt = np.empty(n)"]
     for i in range(P):
         prev = "x0" if i == 0 else f"X[offs[{i}] + {i - 1}]"
+        if i in resets:  # x⁺ = R(x⁻, t_s), as the sweep starts the phase
+            roll += [f"    reset_{i}({prev}, Ub[offs[{i}]], p, t0, R, Rx, Rt)"]
+            prev = "R"
         roll += [
             f"    a, b = offs[{i}], offs[{i + 1}]",
             f"    h = T[{i}] / (b - a)",
@@ -116,6 +152,11 @@ def _horizon_source(model) -> str:
     return "\n".join(data) + "\n\n\n" + "\n".join(roll) + "\n"
 
 
+def reset_phases(model) -> list[int]:
+    """The phases that start with a reset (never the first: it starts at x0)."""
+    return [i for i in range(1, len(model.phases)) if model.phases[i].reset is not None]
+
+
 def module_source(model, sweep_module: str, nth: int = 0) -> str:
     """The generated module; ``sweep_module`` is the name of the sweep's module.
 
@@ -125,6 +166,8 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
     P = len(model.phases)
     names = [f"{f}_{i}" for i in range(P)
              for f in ("forward", "rhs", "backward_ws", "jac", "point", "point_grad")]
+    resets = reset_phases(model)
+    names += [f"reset_{i}" for i in resets]
     header = ('"""Generated by mpdopt from a compiled model; safe to delete."""\n'
               "import math\nimport numpy\nimport numpy as np\n"
               "from mpdopt_cli.backends._numba_env import njit\n"
@@ -145,6 +188,11 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
     congruences += body_aliases(["_congruence_hess", "_congruence_point_hess"], bodies)
     phases = "".join(REFERENCE.format(i=j, **size) + REAL.format(i=j, **size) for j in own)
     phases += "\n" + body_aliases(["stage_data", "stage_real"], bodies)
+    # per reset (each its own R and curvature; a handful of lines each)
+    for i in resets:
+        phases += CONGRUENCE.format(name=f"reset_hess_{i}", upper=f"RESET_HESS_{i}",
+                                    na=len(active[f"reset_hess_{i}"]), nv=model.n + nth + model.m)
+        phases += RESET.format(i=i, ip=i - 1, **size)
     return (header + "\n\n" + second + "\n" + congruences + phases + "\n\n"
             + _horizon_source(model))
 
@@ -204,6 +252,12 @@ class Stagewise:
         self.S0 = np.zeros((na, na))
         self.s0 = np.zeros(na)
         self.res = np.zeros(residual_offsets(model)[-1])
+        #: Per phase, its last step's tangents before the next phase's reset
+        #: (A and B hold them composed with R_x); None without resets.
+        self.Apre = self.Bpre = None
+        if reset_phases(model):
+            self.Apre = np.zeros((P, na, na))
+            self.Bpre = np.zeros((P, na, m))
         self.nodes = K + P
         self.x0 = np.ascontiguousarray(model.x0 if x0 is None else x0, dtype=float)
         #: Absolute start time of the horizon, seconds.
@@ -256,14 +310,27 @@ class Stagewise:
         ndarray, shape (K, m)
             dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
+        pre = () if self.Apre is None else (self.Apre, self.Bpre)
         if seed is None:
             self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H,
-                                        self.gu, self.gx, self.t0)
+                                        self.gu, self.gx, self.t0, *pre)
         else:
             self.module.stage_data_real_seeded(X, U, p, T, self.offs, self.A, self.B, self.H,
                                                self.gu, self.gx, self.t0,
-                                               np.ascontiguousarray(seed, float))
+                                               np.ascontiguousarray(seed, float), *pre)
         return self.gu
+
+    def last_step(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """∂x_N/∂(x, T) and ∂x_N/∂u of phase i's last step, x_N its own end node.
+
+        Where the next phase starts with a reset, A and B hold the step
+        composed with it (the map to the next phase's start); these are the
+        step's own, for terms at the end node x⁻ (after :meth:`data`).
+        """
+        if self.Apre is not None and i + 1 in reset_phases(self.model):
+            return self.Apre[i], self.Bpre[i]
+        b = int(self.offs[i + 1]) - 1
+        return self.A[b], self.B[b]
 
     def riccati(self, U, delta, lo, hi):
         """The gains k, K with J(U)'s Hessian shifted by δI; (ok, d1, d2), see ``riccati``.

@@ -365,3 +365,93 @@ def _congruence_{name}(Hs, D, HD, out):
                 for b in range(a, nv):
                     out[a, b] += dv * HD[r, b]
 '''
+
+# Through a reset x⁺ = R(x⁻, t_s) at the start of phase {i} (formatted once per
+# phase with a reset; {ip} = {i} - 1, the phase that the reset ends).  The
+# horizon's kernels call ``reset_adjoint_{i}`` after phase {i}'s stage kernel
+# (λ⁻ = R_xᵀλ⁺ enters phase {ip}'s step Hamiltonians, so their λᵀ∇²F is that of
+# λ⁺ᵀR∘F) and ``reset_compose_{i}`` after phase {ip}'s, on its last step k.
+RESET = '''
+@njit(cache=True, error_model="numpy")
+def reset_adjoint_{i}(xm, u, p, tsw, lam, R, Rx, Rt, lamp):
+    # R, R_x, R_t at (x⁻, t_s) into R, Rx, Rt; λ⁺ kept in lamp, lam ← R_xᵀλ⁺.
+    n = {n}
+    reset_{i}(xm, u, p, tsw, R, Rx, Rt)
+    for j in range(n):
+        lamp[j] = lam[j]
+    for j in range(n):
+        acc = 0.0
+        for r in range(n):
+            acc += Rx[r, j] * lamp[r]
+        lam[j] = acc
+    return 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def reset_compose_{i}(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre):
+    # Step k ends phase {ip}: its map becomes x⁺ = R(F_k(x, T, u), t_s(T)).
+    # A_k, B_k ← R_x [A_k B_k] (+ R_t on the duration columns of T_0..T_{ip},
+    # which t_s = ts + Σ_(j<={ip}) T_j moves); ∂H_k/∂T_j gains λ⁺ᵀR_t; ∇²H_k
+    # gains D_Fᵀ ∇²_q(λ⁺ᵀR) D_F with D_F = ∂(x⁻, u, t_s)/∂(x, T, u), the
+    # step's own tangents before the reset (kept in Apre, Bpre for the node
+    # terms at x⁻).
+    n = {n}
+    m = {m}
+    nth = {nth}
+    na = n + nth
+    nv = na + m
+    nq = n + m + 1
+    npar = p.shape[0]
+    for j in range(na):
+        for b in range(na):
+            Apre[j, b] = A[k, j, b]
+        for b in range(m):
+            Bpre[j, b] = B[k, j, b]
+    for j in range(n):
+        for b in range(na):
+            acc = 0.0
+            for r in range(n):
+                acc += Rx[j, r] * Apre[r, b]
+            A[k, j, b] = acc
+        for b in range(m):
+            acc = 0.0
+            for r in range(n):
+                acc += Rx[j, r] * Bpre[r, b]
+            B[k, j, b] = acc
+    if nth > 0:
+        g = 0.0
+        for j in range(n):
+            g += Rt[j] * lamp[j]
+        for jt in range({ip} + 1):
+            for j in range(n):
+                A[k, j, n + jt] += Rt[j]
+            gx[k, n + jt] += g
+    if ACT_RESET_HESS_{i}.shape[0] > 0:
+        pw = np.empty(npar + n)
+        for j in range(npar):
+            pw[j] = p[j]
+        for j in range(n):
+            pw[npar + j] = lamp[j]
+        Hs = np.empty((nq, nq))
+        reset_hess_{i}(xm, u, pw, tsw, Hs)
+        D = np.zeros((nq, nv))
+        for j in range(n):
+            for b in range(na):
+                D[j, b] = Apre[j, b]
+            for b in range(m):
+                D[j, na + b] = Bpre[j, b]
+        for r in range(m):
+            D[n + r, na + r] = 1.0
+        if nth > 0:
+            for jt in range({ip} + 1):
+                D[n + m, n + jt] = 1.0
+        HD = np.empty((nq, nv))
+        Hk = np.zeros((nv, nv))
+        _congruence_reset_hess_{i}(Hs, D, HD, Hk)
+        for a in range(nv):
+            H[k, a, a] += Hk[a, a]
+            for b in range(a + 1, nv):
+                H[k, a, b] += Hk[a, b]
+                H[k, b, a] += Hk[a, b]
+    return 0.0
+'''

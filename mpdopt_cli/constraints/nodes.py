@@ -66,11 +66,14 @@ class NodeConstraints:
                                                 f"constraints of phase {i + 1}")[name]
 
     def _second(self, i: int):
-        """Phase i's generated second derivatives (built on first use: only ddp asks)."""
+        """Phase i's generated second derivatives (built on first use: only ddp asks).
+
+        Over (x, node input, t): with optimised durations the node times move.
+        """
         cache = self.__dict__.setdefault("_second_functions", {})
         if i not in cache:
             model, members = self.model, self.by_phase[i]
-            v = sp.Matrix(list(model.x) + list(model.u))
+            v = sp.Matrix(list(model.x) + list(model.u) + [model.t])
             outputs = [Output(f"Gvv{j}", sp.hessian(self.constraints[c].expr, v), matrix=True)
                        for j, c in enumerate(members)]
             name = f"constraint_hessians_{i}"
@@ -80,19 +83,21 @@ class NodeConstraints:
         return cache[i]
 
     def phase_hessians(self, i: int, X: np.ndarray, U: np.ndarray, t: np.ndarray,
-                       p: np.ndarray) -> list[np.ndarray]:
+                       p: np.ndarray, time: bool = False) -> list[np.ndarray]:
         """∇²g of phase i's constraints at its nodes, over v = (x, node input).
 
         One array (N+1, n+m, n+m) per constraint of the phase (in
         :attr:`by_phase` order); the node input as in :meth:`phase_values`.
+        With ``time``, over v = (x, node input, t): (N+1, n+m+1, n+m+1).
         """
         N1 = X.shape[0]
         out = self._second(i)(X, self.node_inputs(U), p, np.asarray(t))
         if not isinstance(out, tuple):
             out = (out,)
-        nv = X.shape[1] + U.shape[1]
+        nv = X.shape[1] + U.shape[1] + 1
+        keep = nv if time else nv - 1
         # a constant Hessian comes back without the node axis
-        return [np.broadcast_to(np.asarray(H), (N1, nv, nv)) for H in out]
+        return [np.broadcast_to(np.asarray(H), (N1, nv, nv))[:, :keep, :keep] for H in out]
 
     def on_steps(self, steps: list[int]) -> "NodeConstraints":
         """The same constraints (and generated functions) on other step counts."""
@@ -295,7 +300,7 @@ class AugmentedTerms:
                     np.add.at(du[i], np.minimum(k, N - 1), seed)
         return NodeTerms(cost=cost, dx=dx, du=du, dt=dt)
 
-    def hessian(self, states, controls, times, p) -> list[np.ndarray]:
+    def hessian(self, states, controls, times, p, time: bool = False) -> list[np.ndarray]:
         """∇²ψ summed over the constraints, at every node, over v = (x_k, node input).
 
         With c the scaled constraint, ∇²ψ = ρ c_v c_vᵀ where the node is
@@ -303,25 +308,33 @@ class AugmentedTerms:
         λ + ρc > 0) plus ψ'(g) ∇²g: the exact Hessian of the augmented term
         (the second term with the first-order multiplier estimate ψ'(g)).
 
+        With ``time``, over v = (x_k, node input, t_k): the node time is a
+        variable too (it moves with optimised durations).
+
         Returns
         -------
         list of ndarray
             Per phase, shape (N_i + 1, n + m, n + m): at node k < N_i over
-            (x_k, U_k), at the last node over (x_N, U_{N-1}).
+            (x_k, U_k), at the last node over (x_N, U_{N-1}); with ``time``
+            (N_i + 1, n + m + 1, n + m + 1).
         """
         nodes, state, n, m = self.nodes, self.state, self.n, self.m
         cons = nodes.constraints
-        out = [np.zeros((N + 1, n + m, n + m)) for N in nodes.steps]
+        nv = n + m + int(bool(time))
+        out = [np.zeros((N + 1, nv, nv)) for N in nodes.steps]
         for i in nodes.by_phase:
-            G, Gx, Gu, _ = nodes.phase_values(i, states[i], controls[i], times[i], p)
-            Hg = nodes.phase_hessians(i, states[i], controls[i], times[i], p)
+            G, Gx, Gu, Gt = nodes.phase_values(i, states[i], controls[i], times[i], p)
+            Hg = nodes.phase_hessians(i, states[i], controls[i], times[i], p, time=time)
             for local, c_index, k, lam in self._members(i):
                 c = cons[c_index]
                 rho, s = state.penalty[c_index], state.scale[c_index]
                 _, dpsi, _ = phr(G[k, local], lam, rho, s, c.lower, c.upper)
                 z = np.real(G[k, local]) / s + lam / rho
                 active = (z > c.upper / s) | (z < c.lower / s) | (c.lower == c.upper)
-                gv = np.concatenate([Gx[k, local, :], Gu[k, local, :]], axis=1)
+                parts = [Gx[k, local, :], Gu[k, local, :]]
+                if time:
+                    parts.append(np.broadcast_to(Gt[k, local], k.shape)[:, None])
+                gv = np.concatenate(parts, axis=1)
                 out[i][k] += (np.where(active, rho / (s * s), 0.0)[:, None, None]
                               * gv[:, :, None] * gv[:, None, :]
                               + np.real(dpsi)[:, None, None] * Hg[local][k])

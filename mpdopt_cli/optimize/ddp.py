@@ -33,7 +33,18 @@ c_vᵀ where active, plus the multiplier estimate times ∇²g) are added to the
 stage of their node, the last node's through the step map as the point
 cost's are (:class:`_NodeTerms`): the Newton step is that of the augmented J.
 The outer loop (multiplier and penalty updates) calls this method as its
-inner solve, with its inner tolerance as ``gtol``.
+inner solve, with its inner tolerance as ``gtol``.  With optimised durations
+a node term also depends on T through its node time t_{i,k} = t_start,i +
+k T_i/N_i: its Hessian over (x, u, t) is mapped onto the stage's (x, T, u)
+and its ∂ψ/∂t joins the duration terms.  A guard is such a term (its g = 0
+at the phase's last node, g ≥ 0 along it, the phase's duration a decision).
+
+A reset x⁺ = R(x⁻, t_s) at a phase's start is part of the previous phase's
+last step map, x⁺ = R(F(x, u), t_s(T)): the recursion carries the value's
+quadratic model through R_x (and R_t on the durations), the step's Hessian
+gains the reset's curvature λ⁺ᵀ∇²R (exact symbolic second derivatives,
+:func:`~mpdopt_cli.symbolic.compile.reset_hessian_outputs`), and the
+rollout applies the reset as the sweep does.
 
 Optimised durations are states of the recursion: constant along the
 horizon, free at its start, so that the Newton step moves them together with
@@ -73,16 +84,10 @@ def applicable(layout) -> str | None:
         return "it works on the model's inputs, and bounded smoothed controls are node values"
     if layout.m == 0:
         return "the problem has no controls"
-    if any(getattr(ph, "reset", None) is not None for ph in layout.model.phases):
-        return "resets: not yet in the stagewise Newton method"
     terms = getattr(layout, "node_terms", None)
     if terms is not None:
         if not callable(getattr(terms, "hessian", None)):
             return "its node terms have no second derivatives"
-        if len(layout.free):
-            # the node times move with the durations: terms of the Hessian
-            # in T that the stage kernels do not form
-            return "hard constraints with optimised durations are not yet in it"
     return None
 
 
@@ -123,21 +128,64 @@ class _NodeTerms:
         parts = self.split(X, U, T)
         with np.errstate(all="ignore"):
             terms = self.hook(*parts, p)
-            hess = self.hook.hessian(*parts, p)
+            hess = None if kern.nth else self.hook.hessian(*parts, p)
         seed = np.zeros((kern.nodes, X.shape[1]))
         for i, dx in enumerate(terms.dx):
             seed[self.offs[i] + i:self.offs[i + 1] + i + 1] = np.real(dx)
         gu = kern.data(U, X, T, p, seed)
         gu += np.real(np.concatenate(terms.du, axis=0))
         n, m = X.shape[1], U.shape[1]
+        if kern.nth:
+            self._with_durations(terms, parts, p, n, m)
+            return gu
         D = np.zeros((n + m, n + m))
         D[n:, n:] = np.eye(m)
         for i, Hn in enumerate(hess):
             a, b = self.offs[i], self.offs[i + 1]
             kern.H[a:b] += Hn[:-1]  # nodes k < N: over (x_k, u_k), the stage's own variables
-            D[:n, :n], D[:n, n:] = kern.A[b - 1], kern.B[b - 1]
+            Ab, Bb = kern.last_step(i)  # the step's own map (before a reset)
+            D[:n, :n], D[:n, n:] = Ab[:n, :n], Bb[:n]
             kern.H[b - 1] += D.T @ Hn[-1] @ D
         return gu
+
+    def _with_durations(self, terms, parts, p, n, m) -> None:
+        """The node terms' second derivatives and time terms with the durations as states.
+
+        Node k of phase i sits at t_{i,k} = t_start,i + k T_i/N_i, so a term
+        there is a function of (x_k, u, t_k(T)), with dt_k/dT_j = 1 for the
+        phases j < i before it and k/N_i for its own: over the stage's
+        variables (x, T, u) its Hessian is Dᵀ ∇²ψ D with D = ∂(x, u, t)/∂(x,
+        T, u) (at the last node through the step's map, as without
+        durations), and ∂ψ/∂t_k dt_k/dT joins the stages' duration terms
+        (T is the same at every stage, so the step that takes it does not
+        matter; the last one of the phase here).
+        """
+        kern = self.kern
+        nth = kern.nth
+        na = n + nth
+        nq = n + m + 1
+        with np.errstate(all="ignore"):
+            hess = self.hook.hessian(*parts, p, time=True)
+        dts = terms.dt if terms.dt is not None else [None] * len(hess)
+        for i, Hn in enumerate(hess):
+            a, b = self.offs[i], self.offs[i + 1]
+            N = b - a
+            c = np.zeros((N + 1, nth))  # dt_{i,k}/dT_j
+            c[:, :i] = 1.0
+            c[:, i] = np.arange(N + 1) / N
+            D = np.zeros((N, nq, na + m))
+            D[:, np.arange(n), np.arange(n)] = 1.0
+            D[:, n + np.arange(m), na + np.arange(m)] = 1.0
+            D[:, n + m, n:na] = c[:N]
+            kern.H[a:b] += np.einsum("kqa,kqr,krb->kab", D, Hn[:-1], D)
+            Ab, Bb = kern.last_step(i)  # the step's own map (before a reset)
+            DN = np.zeros((nq, na + m))
+            DN[:n, :na], DN[:n, na:] = Ab[:n], Bb[:n]
+            DN[n:n + m, na:] = np.eye(m)
+            DN[n + m, n:na] = c[N]
+            kern.H[b - 1] += DN.T @ Hn[-1] @ DN
+            if dts[i] is not None:
+                kern.gx[b - 1, n:] += np.real(np.asarray(dts[i])) @ c
 
 
 def stagewise_for(layout):

@@ -434,8 +434,33 @@ def second_order_outputs(model: SymbolicModel, phase: SymbolicPhase
              "point_hess": ([Output("H", point, matrix=True)], p_act)}, weights)
 
 
+def reset_hessian_outputs(model: SymbolicModel, phase: SymbolicPhase
+                          ) -> tuple[list[Output], list[int], list[sp.Symbol]]:
+    """∇²_q (wᵀR) over q = (x, u, t) of a phase's reset R(x⁻, t), on its active block.
+
+    The stagewise Newton step carries the value function's quadratic model
+    through x⁺ = R(x⁻, t_s); besides R_x this takes the reset's curvature
+    weighted by the adjoint after it, w = λ⁺ (n extra trailing parameters).
+
+    Returns
+    -------
+    outputs : list of Output
+    active : list of int
+        Indices into q of the block (empty for a reset affine in x and t).
+    weights : list of sympy.Symbol
+    """
+    q = list(model.x) + list(model.u) + [model.t]
+    weights = [sp.Symbol(f"weight {j}", real=True) for j in range(model.n)]
+    e = sum((weights[j] * phase.reset[j] for j in range(model.n)), sp.Integer(0))
+    H, act = _active_block(sp.hessian(e, q))
+    return [Output("H", H, matrix=True)], act, weights
+
+
 def second_order_source(compiled: CompiledModel) -> tuple[str, dict[str, list[int]]]:
     """numba source of ``hess_{i}`` and ``point_hess_{i}`` for every phase.
+
+    A phase i > 0 with a reset also gets ``reset_hess_{i}``
+    (:func:`reset_hessian_outputs`).
 
     Generated on first use per model (differentiating twice is the costly
     part) and cached beside the model's own source, under the same key.
@@ -452,9 +477,18 @@ def second_order_source(compiled: CompiledModel) -> tuple[str, dict[str, list[in
         parts, active = [], {}
         for i, ph in enumerate(model.phases):
             if bodies[i] != i:
-                parts.extend(_aliases(["hess", "point_hess"], i, bodies[i]))
-                for fname in ("hess", "point_hess"):
+                names = ["hess", "point_hess"]
+                if ph.reset is not None and bodies[i] > 0:
+                    names.append("reset_hess")
+                parts.extend(_aliases(names, i, bodies[i]))
+                for fname in names:
                     active[f"{fname}_{i}"] = active[f"{fname}_{bodies[i]}"]
+                if ph.reset is not None and bodies[i] == 0:
+                    # phase 0 starts at x0 (its reset, if any, is never applied)
+                    olist, act, rweights = reset_hessian_outputs(model, ph)
+                    parts.append(generate(f"reset_hess_{i}", olist, model.x, model.u,
+                                          list(model.p) + rweights, model.t, "numba"))
+                    active[f"reset_hess_{i}"] = act
                 continue
             outs, weights = second_order_outputs(model, ph)
             for fname, params in (("hess", list(model.p) + weights),
@@ -463,6 +497,11 @@ def second_order_source(compiled: CompiledModel) -> tuple[str, dict[str, list[in
                 parts.append(generate(f"{fname}_{i}", olist, model.x, model.u, params,
                                       model.t, "numba"))
                 active[f"{fname}_{i}"] = act
+            if i and ph.reset is not None:  # (nothing new for a model without resets)
+                olist, act, rweights = reset_hessian_outputs(model, ph)
+                parts.append(generate(f"reset_hess_{i}", olist, model.x, model.u,
+                                      list(model.p) + rweights, model.t, "numba"))
+                active[f"reset_hess_{i}"] = act
         return {"numba": "\n\n".join(parts), "active": active}
 
     data = _cached_source(f"hess_{compiled.key}.json", build, {"numba": str, "active": dict})
