@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
-import os
-import shutil
 import time
-import uuid
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Sequence
@@ -27,8 +24,8 @@ from ..report.animation import ANIMATION_NAME, render_animation
 from ..report.figures import _state_bounds
 from ..report.figures import (BOUNDARY_STYLE, GUARD_STYLE, TIME_LABEL, axis_label,
                               new_figure, plain_label, save_figure)
-from ..report.folder import (_animation_table, _clean_stale_siblings, _draw,
-                             _swap_into_place, check_results_folder, held_signals)
+from ..report.folder import (animation_table, check_results_folder, draw_or_record,
+                             staged_folder)
 from ..report.summary import SUMMARY_NAME, json_safe
 from .result import MpcResult
 
@@ -311,34 +308,26 @@ def write_mpc_results(result: MpcResult, folder: str | Path, *, figures: bool = 
     folder = check_results_folder(folder)
     if runs is not None:
         result.runs = [json_safe(r) for r in runs]
-    with held_signals():
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        _clean_stale_siblings(folder)
-        tmp = folder.with_name(f".{folder.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-        tmp.mkdir()
-        try:
-            write_closed_loop(result, tmp / CLOSED_LOOP_NAME)
+    with staged_folder(folder) as tmp:
+        write_closed_loop(result, tmp / CLOSED_LOOP_NAME)
+        if runs is not None:
+            write_runs(runs, tmp / RUNS_NAME)
+        errors: list[str] = []
+        if figures:
+            for name, draw in zip(FIGURES, (draw_closed_loop_states,
+                                            draw_closed_loop_controls, draw_solve_times)):
+                draw_or_record(name, lambda d=draw, n=name: d(result, tmp / n), errors,
+                               on_warning)
             if runs is not None:
-                write_runs(runs, tmp / RUNS_NAME)
-            errors: list[str] = []
-            if figures:
-                for name, draw in zip(FIGURES, (draw_closed_loop_states,
-                                                draw_closed_loop_controls, draw_solve_times)):
-                    _draw(name, lambda d=draw, n=name: d(result, tmp / n), errors, on_warning)
-                if runs is not None:
-                    _draw(RUNS_FIGURE, lambda: draw_runs(runs, tmp / RUNS_FIGURE), errors,
-                          on_warning)
-            table = _animation_table(result) if animation else None
-            if table is not None and len(result.closed_loop.t) > 1:
-                _draw(ANIMATION_NAME, lambda: render_animation(
-                    _animation_view(result), table, tmp / ANIMATION_NAME), errors, on_warning)
-            result.report_errors = errors
-            result.timings["write_s"] = time.perf_counter() - start
-            if started is not None:
-                result.wall_time_s = time.perf_counter() - started
-            write_mpc_summary(result, tmp / SUMMARY_NAME)
-            _swap_into_place(tmp, folder)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
+                draw_or_record(RUNS_FIGURE, lambda: draw_runs(runs, tmp / RUNS_FIGURE), errors,
+                               on_warning)
+        table = animation_table(result) if animation else None
+        if table is not None and len(result.closed_loop.t) > 1:
+            draw_or_record(ANIMATION_NAME, lambda: render_animation(
+                _animation_view(result), table, tmp / ANIMATION_NAME), errors, on_warning)
+        result.report_errors = errors
+        result.timings["write_s"] = time.perf_counter() - start
+        if started is not None:
+            result.wall_time_s = time.perf_counter() - started
+        write_mpc_summary(result, tmp / SUMMARY_NAME)
     return folder

@@ -608,8 +608,3 @@ def plot_folders(folders: Sequence[str | Path], out: str | Path | None = None) -
         raise ProblemError("exists and is not a folder", file=target)
     target.mkdir(parents=True, exist_ok=True)
     return draw_figures(list(zip(_labels(paths, results), results)), target)
-
-
-# Names the closed-loop writer imported before staged_folder existed.
-_draw = draw_or_record
-_animation_table = animation_table
