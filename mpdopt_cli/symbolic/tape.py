@@ -1,8 +1,8 @@
-"""Lowering sympy expressions to a tape: a program for one fixed interpreter.
+"""Lowering expressions to a tape: a program for one fixed interpreter.
 
 A tape is what :mod:`~mpdopt_cli.symbolic.codegen` prints, as data instead of
-source: after ``sympy.cse`` over every output of one function, each node of
-the expression graph becomes one instruction of a register machine,
+source: each operation of a function becomes one instruction of a register
+machine,
 
     ``code[k] = (opcode, dst, a, b)``  (int32)
 
@@ -14,18 +14,32 @@ row-major; entries not stored are zero).  The interpreter
 model, so a new model costs the lowering below (milliseconds) and no
 compilation.
 
+Two lowerings share the instruction set:
+
+:func:`lower`
+    sympy expressions after ``sympy.cse``, node by node.
+:func:`lower_source`
+    the syntax tree of a function of the numba dialect that codegen
+    printed (``ast.parse``, never executed).  Python and numba evaluate
+    an expression in the order of its tree, so the tape rounds exactly as
+    the compiled backend does; :func:`model_program` uses it, and the
+    tape backend's J and gradient are those of the numba backend, bit for
+    bit.
+
 The arithmetic is that of the numba dialect: integer powers are products
 (exact under a complex step), ``abs`` and ``sign`` of a real argument are
 sign(re x)·x and sign(re x) (:mod:`~mpdopt_cli.symbolic.functions`), and the
-interpreter runs on float64 or complex128 registers alike.
-
-Tapes are built from the sympy trees of the whitelisted parser, never from a
-string of the problem file.
+interpreter runs on float64 or complex128 registers alike.  Both lowerings
+accept only the nodes the whitelisted vocabulary produces and refuse anything
+else with :class:`TapeError`.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import math
+import operator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -265,40 +279,158 @@ def disassemble(tape: Tape) -> str:
 
 
 # ---------------------------------------------------------------------------
+# Lowering the printed functions: the compiled backend's arithmetic, exactly.
+
+#: numpy functions of the numba dialect (codegen's printer) and their opcodes.
+_NUMPY_FUNCS = {"sin": SIN, "cos": COS, "tan": TAN, "arcsin": ASIN, "arccos": ACOS,
+                "arctan": ATAN, "sinh": SINH, "cosh": COSH, "tanh": TANH, "exp": EXP,
+                "log": LOG, "sqrt": SQRT}
+_NUMPY_CONSTS = {"pi": math.pi, "e": math.e}
+_BINOPS = {ast.Add: ADD, ast.Sub: SUB, ast.Mult: MUL, ast.Div: DIV}
+_FOLD = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+         ast.Div: operator.truediv, ast.Pow: operator.pow}
+
+
+class _SourceLowering(_Lowering):
+    """Lowers the body of one generated function (numba dialect), node by node.
+
+    Python evaluates an expression in the order its syntax tree gives, and
+    so does numba's compiled code (no reassociation without fastmath): one
+    instruction per operator of the tree computes what the compiled
+    function computes, rounding for rounding.  Numbers are kept as Python
+    numbers while an operator has only numbers (Python's own arithmetic, as
+    in the compiled function's constants).
+    """
+
+    def __init__(self, args: list[str]) -> None:
+        super().__init__({})
+        self.args = args
+        self.env: dict[str, int | float] = {}
+
+    def reg(self, value) -> int:
+        """A register holding ``value`` (a register already, or a number)."""
+        return value if isinstance(value, _Reg) else self.const(float(value))
+
+    def expr(self, node: ast.expr):
+        if isinstance(node, ast.Constant) and type(node.value) in (int, float):
+            return node.value
+        if isinstance(node, ast.Name):
+            if node.id not in self.env:
+                raise TapeError(f"unknown name {node.id}")
+            return self.env[node.id]
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            v = self.expr(node.operand)
+            if isinstance(node.op, ast.UAdd):
+                return v
+            return _Reg(self.emit(NEG, v)) if isinstance(v, _Reg) else -v
+        if isinstance(node, ast.BinOp) and type(node.op) in _FOLD:
+            a, b = self.expr(node.left), self.expr(node.right)
+            if not isinstance(a, _Reg) and not isinstance(b, _Reg):
+                return _FOLD[type(node.op)](a, b)
+            if isinstance(node.op, ast.Pow):
+                if type(b) is int and b >= 1:
+                    return a if b == 1 else _Reg(self.emit(POWI, a, b))
+                return _Reg(self.emit(POWF, self.reg(a), self.reg(b)))
+            return _Reg(self.emit(_BINOPS[type(node.op)], self.reg(a), self.reg(b)))
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and node.value.id == "numpy" and node.attr in _NUMPY_CONSTS):
+            return _NUMPY_CONSTS[node.attr]
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                and isinstance(node.func.value, ast.Name) and node.func.value.id == "numpy"
+                and not node.keywords):
+            name, args = node.func.attr, node.args
+            if name == "sign" and len(args) == 1:
+                arg = args[0]
+                if isinstance(arg, ast.Attribute) and arg.attr == "real":
+                    arg = arg.value  # SIGN takes the sign of the real part itself
+                return _Reg(self.emit(SIGN, self.reg(self.expr(arg))))
+            if name == "arctan2" and len(args) == 2:
+                return _Reg(self.emit(ATAN2, self.reg(self.expr(args[0])),
+                                      self.reg(self.expr(args[1]))))
+            if name in _NUMPY_FUNCS and len(args) == 1:
+                return _Reg(self.emit(_NUMPY_FUNCS[name], self.reg(self.expr(args[0]))))
+        raise TapeError(f"no instruction for {ast.unparse(node)[:80]}")
+
+
+class _Reg(int):
+    """A register number (an int that is not a number of the expression)."""
+
+
+def lower_source(fn: ast.FunctionDef, outputs: list[tuple[str, tuple[int, ...]]]) -> Tape:
+    """The tape of one generated function of the numba dialect (:func:`codegen.generate`).
+
+    Parameters
+    ----------
+    fn : ast.FunctionDef
+        The function's syntax tree (``ast.parse`` of generated source: never
+        executed, and only the node types the printer writes are accepted).
+    outputs : list of (str, tuple of int)
+        The function's outputs in order, by their names in the source (an
+        array output ``name`` is the buffer ``out_name``) and shapes; they
+        are stored one after the other into the output vector.
+
+    Raises
+    ------
+    TapeError
+        For anything the printer does not write.
+    """
+    args = [a.arg for a in fn.args.args]
+    low = _SourceLowering(args)
+    offset, shapes, k = {}, {}, 0
+    for name, shape in outputs:
+        offset[name], shapes[name] = k, shape
+        k += int(np.prod(shape, dtype=int))
+    inputs = {"x": LX, "u": LU, "p": LP}
+    for stmt in fn.body:
+        if isinstance(stmt, ast.Return):
+            values = stmt.value.elts if isinstance(stmt.value, ast.Tuple) else [stmt.value]
+            for v in values:
+                if isinstance(v, ast.Name) and v.id in offset:
+                    low.code.append((ST, offset[v.id], low.reg(low.expr(v)), 0))
+            break
+        if not (isinstance(stmt, ast.Assign) and len(stmt.targets) == 1):
+            raise TapeError(f"no instruction for {ast.unparse(stmt)[:80]}")
+        target, value = stmt.targets[0], stmt.value
+        if isinstance(target, ast.Name):
+            if (isinstance(value, ast.Subscript) and isinstance(value.value, ast.Name)
+                    and value.value.id in inputs and isinstance(value.slice, ast.Constant)):
+                low.env[target.id] = _Reg(low.emit(inputs[value.value.id], value.slice.value))
+            elif isinstance(value, ast.Name) and value.id == "t":
+                low.env[target.id] = _Reg(low.emit(LT))
+            else:
+                low.env[target.id] = low.expr(value)
+            continue
+        if not (isinstance(target, ast.Subscript) and isinstance(target.value, ast.Name)
+                and target.value.id.startswith("out_") and target.value.id[4:] in offset):
+            raise TapeError(f"no instruction for {ast.unparse(target)[:80]}")
+        name = target.value.id[4:]
+        index = target.slice.elts if isinstance(target.slice, ast.Tuple) else [target.slice]
+        flat = int(np.ravel_multi_index([i.value for i in index], shapes[name]))
+        v = low.expr(value)
+        if not isinstance(v, _Reg) and v == 0:
+            continue  # the interpreter zeroes the output vector first
+        low.code.append((ST, offset[name] + flat, low.reg(v), 0))
+    code = np.array(low.code, dtype=np.int32).reshape(-1, 4)
+    return Tape(code=code, consts=np.array(low.consts, float), n_reg=max(low.n_reg, 1), n_out=k)
+
+
+# ---------------------------------------------------------------------------
 # The functions of a phase, as tapes.
 
-#: Functions per phase, in the order of :class:`PhaseProgram`'s table:
-#: ``rhs`` (f (n), L), ``vjp`` (∇_x, ∇_u, ∂_t of wᵀf + c L with (w, c) after
-#: p: (n), (m), ()), ``point`` (Φ, res (r)), ``point_grad`` (Φ_x (n), Φ_u (m),
-#: Φ_t) and ``reset`` (R (n), R_x (n, n), R_t (n)).
+#: Functions per phase, in the order of :class:`Program`'s table: ``rhs``
+#: (f (n), L), ``vjp`` (∇_x, ∇_u, ∂_t of wᵀf + c L with (w, c) after p: (n),
+#: (m), ()), ``point`` (Φ, res (r)), ``point_grad`` (Φ_x (n), Φ_u (m), Φ_t)
+#: and ``reset`` (R (n), R_x (n, n), R_t (n)).
 KINDS = ("rhs", "vjp", "point", "point_grad", "reset")
 
 
-def phase_tapes(model, phase) -> dict[str, Tape]:
-    """The tapes of one symbolic phase (``reset`` only for a phase with one)."""
-    from .compile import _stage_weights, explicit_rhs, reset_outputs
-
-    X, t = model.x, model.t
-    f = explicit_rhs(phase)
-    L = as_expr(phase.running)
-    Phi = as_expr(phase.point)
-
-    def grad(e, v):
-        return sp.Matrix([sp.diff(e, s) for s in v]) if v else sp.zeros(0, 1)
-
-    e, weights = _stage_weights(model, phase)
-    res = sp.Matrix(phase.residual) if phase.residual else sp.zeros(0, 1)
-    outs = {
-        "rhs": ([Output("f", f), Output("L", L)], model.p),
-        "vjp": ([Output("vx", grad(e, X)), Output("vu", grad(e, model.u)),
-                 Output("vt", sp.diff(e, t))], list(model.p) + weights),
-        "point": ([Output("Phi", Phi), Output("res", res)], model.p),
-        "point_grad": ([Output("Phi_x", grad(Phi, X)), Output("Phi_u", grad(Phi, model.u)),
-                        Output("Phi_t", sp.diff(Phi, t))], model.p),
-    }
-    if phase.reset is not None:
-        outs["reset"] = (reset_outputs(model, phase), model.p)
-    return {k: lower(o, model.x, model.u, params, t) for k, (o, params) in outs.items()}
+def _outputs(kind: str, n: int, m: int, r: int) -> list[tuple[str, tuple[int, ...]]]:
+    """The outputs of one generated function (names as in its source) and their shapes."""
+    return {"rhs": [("f", (n,)), ("L", ())],
+            "vjp": [("vx", (n,)), ("vu", (m,)), ("vt", ())],
+            "point": [("Phi", ()), ("res", (r,))],
+            "point_grad": [("Phi_x", (n,)), ("Phi_u", (m,)), ("Phi_t", ())],
+            "reset": [("R", (n,)), ("R_x", (n, n)), ("R_t", (n,))]}[kind]
 
 
 #: Instructions whose ``b`` is a register (POWI's is an exponent, ST's ``dst`` an output index).
@@ -418,17 +550,28 @@ def assemble(phases: list[dict[str, Tape]], n: int, m: int, n_p: int) -> Program
                    has_reset=np.array(["reset" in t for t in phases], bool), lay=lay)
 
 
+def _functions(source: str) -> dict[str, ast.FunctionDef]:
+    """The functions of generated source by name (parsed, never executed)."""
+    return {node.name: node for node in ast.parse(source).body
+            if isinstance(node, ast.FunctionDef)}
+
+
 def model_program(compiled) -> Program:
     """The program of a compiled model, lowered once and cached under its key.
 
-    Phases that repeat an earlier phase's expressions (``compiled.bodies``)
-    share its tapes.
+    Lowered from the numba dialect the compiled backend compiles (the
+    model's functions and the stage adjoints ``vjp_{i}``), so the
+    interpreter computes what the specialised kernels compute, rounding for
+    rounding; phases that repeat an earlier phase's expressions
+    (``compiled.bodies``) share its tapes.
 
     Raises
     ------
     TapeError
-        For an expression the tape cannot represent.
+        For a function the tape cannot represent.
     """
+    from .compile import adjoint_source
+
     digest = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
     name = f"tape_{compiled.key}_{digest}.json"
     cached = read_json(name)
@@ -438,10 +581,18 @@ def model_program(compiled) -> Program:
         except (KeyError, TypeError, ValueError):
             pass  # an unreadable document: lowered again and replaced
     model = compiled.symbolic
+    n, m = model.n, model.m
+    fns = _functions(compiled.sources["numba"])
+    fns.update(_functions(adjoint_source(compiled)))
     bodies = compiled.bodies or list(range(len(model.phases)))
     tapes: list[dict[str, Tape]] = []
     for i, ph in enumerate(model.phases):
-        tapes.append(tapes[bodies[i]] if bodies[i] != i else phase_tapes(model, ph))
-    program = assemble(tapes, model.n, model.m, len(model.p) + model.n + 1)
+        if bodies[i] != i:
+            tapes.append(tapes[bodies[i]])
+            continue
+        kinds = KINDS if ph.reset is not None else KINDS[:-1]
+        tapes.append({k: lower_source(fns[f"{k}_{i}"], _outputs(k, n, m, len(ph.residual)))
+                      for k in kinds})
+    program = assemble(tapes, n, m, len(model.p) + n + 1)
     write_json(name, program.to_json())
     return program

@@ -9,6 +9,7 @@ that runs it pays numba's compile, every later one loads it).
 
 from __future__ import annotations
 
+import ast
 import copy
 import math
 import sys
@@ -61,6 +62,23 @@ def test_tape_matches_numpy(case):
         assert np.allclose(a, b, rtol=1e-12, atol=1e-14)
     assert np.max(np.abs(e1.grad_T - e0.grad_T)) <= 1e-12 * np.max(np.abs(e0.grad_T))
     assert tape.backend.cost(U, T) == pytest.approx(e0.cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("case", [CASES[0], CASES[3]], ids=_id)
+def test_tape_is_the_compiled_arithmetic(case):
+    """Lowered from the numba dialect, the tape rounds as the specialised kernels do:
+    J and the gradient are bit for bit those of the numba backend (so an optimiser
+    takes the same iterations on either)."""
+    from mpdopt_cli.backends.numba_backend import NumbaBackend
+
+    tape = prepared(problem_dict(**case), "tape")
+    fast = NumbaBackend(tape.compiled)  # (the sweep module only: no method's kernels)
+    w = random_w(tape, seed=4)
+    U, T = tape.layout._flat(w)
+    J0, g0, gT0 = fast.cost_and_gradient(U, T)
+    J1, g1, gT1 = tape.backend.cost_and_gradient(U, T)
+    assert J1 == J0 and np.array_equal(g1, g0) and np.array_equal(gT1, gT0)
+    assert tape.backend.cost(U, T) == fast.cost(U, T)
 
 
 def test_hessian_vector_product_in_complex_arithmetic():
@@ -190,6 +208,28 @@ def test_unsupported_node_is_refused():
         tp.lower([Output("v", sp.floor(X[0]))], list(X), [], [], TS)
     with pytest.raises(tp.TapeError, match="not a finite real"):
         tp.lower([Output("v", X[0] + sp.I)], list(X), [], [], TS)
+    source = "def f_0(x, u, p, t, out_v):\n    out_v[0] = numpy.floor(x[0])\n"
+    fn = ast.parse(source).body[0]
+    with pytest.raises(tp.TapeError, match="floor"):
+        tp.lower_source(fn, [("v", (1,))])
+    fn = ast.parse("def f_0(x, u, p, t, out_v):\n    out_v[0] = open('f')\n").body[0]
+    with pytest.raises(tp.TapeError):
+        tp.lower_source(fn, [("v", (1,))])
+
+
+def test_printed_source_lowers_to_the_same_values():
+    """The numba dialect of every instruction's expression, lowered from its syntax
+    tree, gives what the sympy lowering gives (sympy's values, above)."""
+    from mpdopt_cli.symbolic.codegen import generate
+
+    source = generate("f_0", [Output("v", sp.Matrix(EXPRS))], list(X), [], [], TS, "numba")
+    tape = tp.lower_source(ast.parse(source).body[0], [("v", (len(EXPRS),))])
+    direct = tp.lower([Output("v", sp.Matrix(EXPRS))], list(X), [], [], TS)
+    for x in [(0.4, -0.9), (-0.6, 1.3 + 1e-30j)]:
+        xs = np.array(x, complex)
+        for (a, b) in zip(_both(tape), _both(direct)):
+            assert np.allclose(_run(*a, xs), _run(*b, xs), rtol=1e-14, atol=1e-15)
+            assert np.allclose(_run(*a, xs).imag, _run(*b, xs).imag, rtol=1e-13, atol=1e-45)
 
 
 # --- no compilation for a new model ---------------------------------------
