@@ -158,3 +158,12 @@ def test_ddp_reaches_the_lbfgs_optimum(prepared):
     assert a.constraint_violation <= 1e-6 and b.constraint_violation <= 1e-6
     assert abs(a.cost - b.cost) <= 1e-7 * max(1.0, abs(b.cost)), (name, a.cost, b.cost)
     assert np.max(np.abs(a.w - b.w)) <= 1e-3
+
+
+def test_auto_picks_ddp_for_a_guarded_problem():
+    """A guard (node terms on an optimised duration) and a reset: "auto" runs ddp."""
+    data = guarded()
+    data["solver"]["method"] = "auto"
+    prep = api.prepare(problem_from_dict(data))
+    assert prep.layout.node_terms is not None and prep.layout.free
+    assert prep.method == "ddp"
