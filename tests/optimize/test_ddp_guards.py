@@ -138,10 +138,9 @@ def test_newton_step_with_durations_is_the_newton_step_of_the_augmented_j(prepar
     = −(H + δD)⁻¹g, H the complex-step Hessian of the augmented J; taken
     near the optimum's durations (see test_ddp_resets._point)."""
     _, prep = prepared
-    _randomised(prep)
     layout = prep.layout
-    opt = solve(prep, method="lbfgs", gtol=1e-6)
-    _randomised(prep)  # the solve's outer loop changed them
+    opt = solve(prep, method="lbfgs", gtol=1e-6)  # (its own multipliers, not the layout's)
+    _randomised(prep)
     w = opt.w + 0.1 * np.sin(np.arange(layout.size) * 1.1 + 2.0)
     H = dense_hessian(layout, w)
     assert np.all(np.isfinite(H))
