@@ -128,9 +128,10 @@ def test_numba_matches_numpy_through_resets(smoothing):
     assert fast.backend.cost(U, T) == pytest.approx(e0.cost, rel=1e-12)
 
 
-def test_ddp_declines_resets_and_auto_picks_lbfgs():
-    """A reset without a guard (no node terms): the stagewise Newton method does not
-    differentiate through the switch yet, so it declines and "auto" runs L-BFGS."""
+def test_auto_picks_ddp_through_resets():
+    """A reset without a guard (no node terms): the stagewise Newton method passes
+    the switch through the reset (its exact first and second derivatives), so
+    "auto" runs it."""
     from mpdopt_cli.optimize import ddp
 
     data = copy.deepcopy(PROBLEM)
@@ -140,5 +141,5 @@ def test_ddp_declines_resets_and_auto_picks_lbfgs():
     data["solver"]["method"] = "auto"
     prep = api.prepare(problem_from_dict(data))
     assert prep.layout.node_terms is None
-    assert ddp.applicable(prep.layout) == "resets: not yet in the stagewise Newton method"
-    assert prep.method == "lbfgs"
+    assert ddp.applicable(prep.layout) is None
+    assert prep.method == "ddp"
