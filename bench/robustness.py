@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import copy
 import glob
+import json
 import sys
 import time
 import zlib
@@ -107,7 +108,8 @@ def _solve_ipopt(prep):
 def run_variant(path: Path, data: dict, methods: tuple[str, ...]) -> dict:
     """Solve one variant by each method; J, iterations and seconds per method."""
     prep = prepare(problem_from_dict(data, file=path), backend="numba")
-    out = {}
+    # a start whose rollout is not finite: no single-shooting method can begin
+    out = {"start_finite": bool(np.isfinite(prep.layout.cost(prep.layout.initial())))}
     for method in methods:
         if method == "ddp" and applicable(prep.layout) is not None:
             continue
@@ -145,7 +147,8 @@ def study(paths: list[Path], n: int, seed: int, methods: tuple[str, ...]) -> lis
             Js = {m: out[m]["J"] for m in methods if m in out}
             best = min(Js.values())
             rec = dict(example=path.stem, variant=k, drawn=drawn, results=out, best=best,
-                       reached={m: reached(J, best) for m, J in Js.items()})
+                       reached={m: reached(J, best) for m, J in Js.items()},
+                       start_finite=out.pop("start_finite"))
             records.append(rec)
             print(f"{path.stem:28s} {k:3d} " + " ".join(
                 f"{m} {J:.9g}{'' if rec['reached'][m] else '*'} ({out[m]['nit']} it, "
@@ -164,14 +167,27 @@ def _gap(rec: dict) -> float:
     return (a["J"] - b["J"]) / max(abs(b["J"]), 1.0)
 
 
+def _why(rec: dict) -> str:
+    """Why the default missed the best J of a variant."""
+    if not np.isfinite(rec["best"]):
+        return "no method found a finite J"
+    if not rec.get("start_finite", True):
+        return "start not finite"
+    return "another local minimum"
+
+
 def report(records: list[dict], methods: tuple[str, ...], args) -> str:
     names = list(dict.fromkeys(r["example"] for r in records))
-    header = ["example", "variants"] + [f"{m} reaches best" for m in methods] + \
+    header = ["example", "variants", "no finite J", "start not finite"] + \
+        [f"{m} reaches best" for m in methods] + \
         ["auto > lbfgs + 1e-6", "worst auto vs lbfgs", "median solve auto / lbfgs (s)"]
     rows = []
 
     def row(label, recs):
-        cells = [label, len(recs)]
+        # the shares count the variants where some method found a finite J
+        cells = [label, len(recs), sum(not np.isfinite(r["best"]) for r in recs),
+                 sum(not r.get("start_finite", True) for r in recs)]
+        recs = [r for r in recs if np.isfinite(r["best"])]
         for m in methods:
             got = [r["reached"][m] for r in recs if m in r["reached"]]
             cells.append(f"{sum(got)}/{len(got)} ({100 * sum(got) / len(got):.0f} %)"
@@ -189,6 +205,7 @@ def report(records: list[dict], methods: tuple[str, ...], args) -> str:
         rows.append(row(f"`{name}`", [r for r in records if r["example"] == name]))
     rows.append(row("**all**", records))
     misses = [r for r in records if "auto" in r["reached"] and not r["reached"]["auto"]]
+    misses.sort(key=lambda r: np.isfinite(r["best"]))
     lines = [
         "# Robustness study",
         "",
@@ -198,17 +215,26 @@ def report(records: list[dict], methods: tuple[str, ...], args) -> str:
         "weight set to 10^U(3,7); every method from u = 0 with the file's settings; "
         f"\"reaches best\": J ≤ J_best + {RTOL:g}·max(|J_best|, 1) with J_best the least J of "
         "any method. `auto` is the default method; `ipopt` is CasADi + Ipopt on the same "
-        "discrete problem, its J evaluated by mpdopt at Ipopt's controls.",
+        "discrete problem, its J evaluated by mpdopt at Ipopt's controls. \"no finite J\": "
+        "variants where no method found a finite J (left out of the shares); \"start not "
+        "finite\": variants whose rollout from the start is not finite, where mpdopt's "
+        "methods (single shooting) cannot begin.",
         "",
         *machine(ROOT),
         "",
         table(header, rows),
         "",
+        "The default (`auto`, ddp with penalty continuation, `mpdopt_cli/api.py`) follows "
+        "the file's continuation path and a second one (1e-2, 1e-1); where the two end more "
+        "than 1e-6 apart (two basins), a third, gentler one (1e-5, 1e-3, 1e-1); it keeps "
+        "the least J. All stages of a path stop by one scale, the least start gradient of "
+        "its stages (`optimize/base.py`, `one_scale`).",
+        "",
     ]
     if misses:
         lines += ["Variants where the default does not reach the best J:", ""]
-        lines.append(table(["example", "variant", "drawn"] + [f"J {m}" for m in methods],
-                           [[f"`{r['example']}`", r["variant"],
+        lines.append(table(["example", "variant", "why", "drawn"] + [f"J {m}" for m in methods],
+                           [[f"`{r['example']}`", r["variant"], _why(r),
                              ", ".join(f"{k}={v:.3g}" for k, v in r["drawn"].items())]
                             + [f"{r['results'][m]['J']:.9g}" if m in r["results"] else "n/a"
                                for m in methods] for r in misses]))
@@ -225,6 +251,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="comma-separated subset of " + ", ".join(METHODS))
     parser.add_argument("--out", default=str(HERE / "robustness.md"),
                         help="markdown file to write ('-': print only)")
+    parser.add_argument("--json", help="also write the records to this JSON file")
+    parser.add_argument("--merge", nargs="+", metavar="JSON",
+                        help="no solves: the report of records written by earlier --json runs")
     args = parser.parse_args(argv)
     methods = tuple(m for m in args.methods.split(",") if m)
     unknown = set(methods) - set(METHODS)
@@ -237,9 +266,17 @@ def main(argv: list[str] | None = None) -> None:
             print("casadi is not installed (`.venv/bin/pip install casadi`): no ipopt column",
                   file=sys.stderr)
             methods = tuple(m for m in methods if m != "ipopt")
-    paths = ([ROOT / "problems" / f"{n}.toml" for n in args.names] if args.names else
-             [Path(p) for p in sorted(glob.glob(str(ROOT / "problems" / "*.toml")))])
-    records = study(paths, args.variants, args.seed, methods)
+    if args.merge:
+        records = [r for f in args.merge for r in json.loads(Path(f).read_text())]
+        args.names = list(dict.fromkeys(r["example"] for r in records))
+        args.variants = ",".join(str(v) for v in sorted({sum(r["example"] == n for r in records)
+                                                          for n in args.names}))
+    else:
+        paths = ([ROOT / "problems" / f"{n}.toml" for n in args.names] if args.names else
+                 [Path(p) for p in sorted(glob.glob(str(ROOT / "problems" / "*.toml")))])
+        records = study(paths, args.variants, args.seed, methods)
+        if args.json:
+            Path(args.json).write_text(json.dumps(records))
     text = report(records, methods, args)
     print(text)
     if args.out != "-":

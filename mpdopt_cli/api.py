@@ -25,6 +25,7 @@ from .backends import Layout, make_backend
 from .backends.riccati import shifted_newton_step
 from .errors import ProblemError
 from .optimize import ddp, lbfgs, minimize
+from .optimize.base import one_scale
 from .result import PhaseResult, Result
 from .spec import Problem, load_problem
 from .symbolic import build_model, compile_model
@@ -219,7 +220,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                 continuation = _stages(prep, method, init)
                 second = _second_path(prep, method, requested, init, continuation)
             stages = list(continuation)  # max_iter bounds all stages together
-            other = outcome = None
+            outcome = None
             if prep.hard is not None:
                 if not prep.hard.soft_penalties:
                     stages = []  # no penalty left for a continuation to scale
@@ -227,19 +228,27 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                 opt, history, nit = outcome.opt, outcome.history, outcome.nit
             else:
                 opt, history, nit = _continue(layout, w0, stages, run, callback)
+            others = []
             if second is not None and opt.status != 3:
-                other = _continue(layout, w0, second, run, _offset(callback, nit))
-                if other[0].status != 3 and other[0].fun < opt.fun - \
-                        BETTER * max(abs(opt.fun), 1.0):
-                    (opt, history, nit), other, stages = other, (opt, history, nit), second
+                paths = [list(stages), second]
+                opt, history, nit, stages, others = _better(layout, w0, run, callback,
+                                                            (opt, history, nit), stages, second)
+                if others[0][0].status != 3 and _disagree(opt.fun, others[0][0].fun) \
+                        and list(THIRD_PATH) not in paths:
+                    # two paths, two basins: a third, gentler one (see THIRD_PATH)
+                    opt, history, nit, stages, more = _better(
+                        layout, w0, run, callback, (opt, history, nit), stages,
+                        list(THIRD_PATH), done=nit + sum(o[2] for o in others))
+                    others += more
             w = opt.x
             status, success, message = int(opt.status), bool(opt.success), str(opt.message)
             if stages:
                 message += " (after penalty continuation over " + ", ".join(
                     f"{f:g}" for f in stages) + ")"
-            if other is not None:
-                message += (f"; the other continuation path ended at J = {other[0].fun:.9g} "
-                            f"in {other[2]} iterations")
+            if others:
+                message += ("; the other continuation path" + ("s" if len(others) > 1 else "")
+                            + " ended at " + ", ".join(f"J = {o[0].fun:.9g} in {o[2]} iterations"
+                                                       for o in others))
             gnorm = float(opt.gradient_norm)
         solve_s = time.perf_counter() - solve_start
 
@@ -373,6 +382,42 @@ def _second_path(prep: Prepared, method: str, requested: str, init: Any,
     return second
 
 
+#: The default method's third path, run where the first two end in different
+#: minima (:func:`_disagree`): a first stage at 1e-5, far weaker than the
+#: others', then a decade of penalty per two stages.  Measured on the rover
+#: with its lift-off time optimised and other parameters (bench/robustness.py):
+#: where the two paths end 2.6x and 4.9x above the least J found, this one
+#: reaches it.
+THIRD_PATH = [1e-5, 1e-3, 1e-1]
+#: Two paths "disagree" when their J differ by more than this (relative).
+DISAGREE = 1e-6
+
+
+def _disagree(a: float, b: float) -> bool:
+    """Two J that are not one minimum: apart by more than :data:`DISAGREE`."""
+    return bool(np.isfinite(a) and np.isfinite(b)
+                and abs(a - b) > DISAGREE * max(abs(a), abs(b), 1.0))
+
+
+def _better(layout: Layout, w0: np.ndarray, run: dict, callback, best, stages, path,
+            done: int | None = None):
+    """Run continuation ``path`` from ``w0``; keep it where its J is lower.
+
+    Returns
+    -------
+    opt, history, nit, stages
+        The path kept (``best`` unless ``path`` ends lower) and its stages.
+    others : list
+        The ``(opt, history, nit)`` of the path not kept.
+    """
+    other = _continue(layout, w0, path, run, _offset(callback, best[2] if done is None
+                                                       else done))
+    if other[0].status != 3 and other[0].fun < best[0].fun - \
+            BETTER * max(abs(best[0].fun), 1.0):
+        return (*other, path, [best])
+    return (*best, stages, [other])
+
+
 def _offset(callback, nit: int):
     """``callback`` with the iterations of an earlier path added to ``nit``."""
     if callback is None:
@@ -407,6 +452,19 @@ def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, cal
             layout.p = scaled
 
     history = [true_cost(w)]
+    if not stages:
+        return _final(layout, w, stages, run, callback, history, 0)
+    # One stop scale for all stages (base.one_scale): a stage's own start, at
+    # a raised penalty, has a gradient far larger than the first stage's
+    # (the final stage of rover-upright-liftoff: 2.5e5, where its first
+    # stage starts at 7e3), and its test, relative to that, stopped it short
+    # of the optimum.
+    with one_scale():
+        return _staged(layout, w, stages, run, callback, history, true_p, true_cost)
+
+
+def _staged(layout, w, stages, run, callback, history, true_p, true_cost):
+    """The stages of :func:`_continue`, then the solve as written."""
     nit = 0
     try:
         for k, factor in enumerate(stages):
@@ -428,6 +486,11 @@ def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, cal
                 return opt, history, nit
     finally:
         layout.p = true_p
+    return _final(layout, w, stages, run, callback, history, nit)
+
+
+def _final(layout, w, stages, run, callback, history, nit):
+    """The last run of :func:`_continue`: the problem as written, from ``w``."""
     def final_callback(state):
         if stages:
             state["stage"] = f"{len(stages) + 1}/{len(stages) + 1}"

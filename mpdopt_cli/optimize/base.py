@@ -16,6 +16,8 @@ the one table :data:`OUTCOMES`.
 from __future__ import annotations
 
 import re
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,18 +150,29 @@ class StopRule:
     (absolute) after a step that lowered J, beside the absolute gradient
     test ``gtol``.
 
+    Within :func:`one_scale` the runs are the stages of one solve and
+    share a scale: each run's start lowers it, none raises it, so a stage
+    that starts at a large gradient (a raised penalty's) stops where an
+    earlier stage would, not at its own, looser, scale.
+
     Parameters
     ----------
     stop : {"stationary", "decrease"}
     tol, gtol : float
         As :func:`mpdopt_cli.optimize.minimize`.
     f0, gnorm0 : float
-        J and the projected gradient's inf-norm at the start.
+        J and the projected gradient's inf-norm at the start of the run.
     """
 
     def __init__(self, stop: str, tol: float, gtol: float, f0: float, gnorm0: float) -> None:
         if stop not in STOPS:
             raise ValueError(f"unknown stop test {stop!r}; valid: {', '.join(STOPS)}")
+        shared = _SCALE.get()
+        if shared is not None:
+            if shared and shared[1] <= gnorm0:
+                f0, gnorm0 = shared
+            else:
+                shared[:] = [f0, gnorm0]
         self.stop, self.tol, self.gtol, self.f0 = stop, tol, gtol, f0
         self.scale = max(1.0, gnorm0) if stop == "stationary" else 1.0
 
@@ -181,6 +194,28 @@ class StopRule:
         if self.stop == "decrease" and self.tol > 0 and 0 <= decrease < self.tol:
             return "tol", dict(decrease=float(decrease), tol=float(self.tol))
         return None
+
+
+#: [J, projected-gradient inf-norm] of the start that sets the scale of the
+#: runs within :func:`one_scale` (empty until the first run; None outside).
+_SCALE: ContextVar[list | None] = ContextVar("stop_scale", default=None)
+
+
+@contextmanager
+def one_scale():
+    """The runs made within share one stop scale (see :class:`StopRule`).
+
+    For runs that continue one solve, such as the stages of a penalty
+    continuation, each starting where the last ended at other weights: the
+    scale is the least start gradient met so far, so that a stage is never
+    stopped by a looser test than an earlier one, and the continuation's
+    path does not loosen where the solve stops.
+    """
+    token = _SCALE.set([])
+    try:
+        yield
+    finally:
+        _SCALE.reset(token)
 
 
 #: A number's exponent without its leading zeros (1e-05 -> 1e-5), compiled at import.

@@ -5,6 +5,7 @@ the paper's decrease test stays available as ``stop = "decrease"``.
 """
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,3 +91,60 @@ def test_unknown_stop_is_a_problem_error():
     fun, _ = quadratic(4, 10.0)
     with pytest.raises(ProblemError, match="unknown stop 'sometimes'"):
         minimize(fun, np.zeros(4), stop="sometimes")
+
+
+def test_runs_of_one_solve_share_the_least_start_scale():
+    from mpdopt_cli.optimize.base import one_scale
+
+    fun, xs = quadratic(8, 1e2)
+    g0 = np.max(np.abs(fun(np.zeros(8))[1]))
+    far = 100.0 * xs  # a later run's start, its gradient far above the first's
+    g_far = np.max(np.abs(fun(far)[1]))
+    assert g_far > 10 * g0
+    alone = minimize(fun, far, method="sd", max_iter=100000)
+    assert 1e-8 * g0 < alone.gradient_norm < 1e-8 * g_far  # its own, looser, scale
+    with one_scale():
+        first = minimize(fun, np.zeros(8), method="sd", max_iter=100000)
+        second = minimize(fun, far, method="sd", max_iter=100000)
+    for res in (first, second):
+        assert res.success, res.message
+        assert res.gradient_norm < 1e-8 * g0
+        m = re.search(r"gtol 1e-8 x (\S+),", res.message)
+        assert m and float(m.group(1)) == pytest.approx(g0, rel=0.05), res.message
+    assert _error(second.x, xs) < _error(alone.x, xs)
+    # outside, each run has its own scale again
+    assert minimize(fun, far, method="sd", max_iter=100000).gradient_norm == alone.gradient_norm
+
+
+def _lq(steps=20):
+    from mpdopt_cli.spec.load import problem_from_dict, read_file
+
+    path = Path(__file__).resolve().parents[2] / "problems" / "lq-double-integrator.toml"
+    data = read_file(path)
+    data["phases"][0]["steps"] = steps
+    data["solver"].update(backend="numpy", continuation=[1e-4, 1e-2], method="lbfgs",
+                          gtol=1e-8)
+    return problem_from_dict(data, file=path)
+
+
+def test_penalty_continuation_stops_at_the_first_stage_scale():
+    # The final stage starts where the weaker stage ended, its gradient (the
+    # raised penalty's) far above the first stage's start: stopped at its
+    # own scale, it ended short of where the first stage's test stops.
+    from mpdopt_cli import prepare, solve
+
+    prep = prepare(_lq())
+    layout = prep.layout
+    w0 = layout.initial()
+    starts = []
+    for factor in (1e-4, 1e-2, 1.0):
+        layout.set_penalty_scale(factor)
+        starts.append(np.max(np.abs(layout.fun(w0)[1])))
+    layout.set_penalty_scale(1.0)
+    res = solve(prep)
+    assert res.success, res.message
+    assert res.gradient_norm < 1e-8 * max(1.0, starts[0]), res.message
+    assert f"x {starts[0]:.2g}," in res.message or starts[0] <= 1.0
+    # J is quadratic: the exact minimiser is one Newton step (ddp) from any start
+    exact = solve(prep, method="ddp", continuation=[])
+    assert res.cost == pytest.approx(exact.cost, rel=1e-13)
