@@ -3,7 +3,11 @@
 Every problem the loop solves is compiled before the loop: the remaining
 horizon, the start state and the start time are run-time inputs of a
 :meth:`~mpdopt_cli.backends.layout.Layout.restart` of an already compiled
-layout, so nothing is generated or compiled inside the loop.
+layout, so nothing is generated or compiled inside the loop.  The one
+exception: a later phase suffix whose start the file's initial state cannot
+be (it violates a constraint of that phase that no decision changes) is
+prepared from the plant's state when the loop reaches it, outside the
+sample's solve time (:meth:`Controller.prep_for`).
 
 * Shrinking mode: the problem restricted to [t_s, end].  Finished phases are
   dropped (one prepared problem per phase suffix, built up front) and the
@@ -96,8 +100,13 @@ def restart(layout, *, x0: np.ndarray, t0: float, steps: list[int], durations: l
     return layout.restart(x0=x0, t0=t0, steps=steps, durations=durations)
 
 
-def suffix_problem(problem, j: int):
-    """The problem from phase ``j`` on (names kept, no fixed horizon)."""
+def suffix_problem(problem, j: int, x0: np.ndarray | None = None):
+    """The problem from phase ``j`` on (names kept, no fixed horizon).
+
+    ``x0`` (the user states), when given, replaces the file's initial state:
+    every solve restarts from a measurement, so a suffix's own start state is
+    only what building it checks its first phase's constraints against.
+    """
     names = problem.phase_names
     # The suffix's first phase starts at the measured state: a reset there
     # has already happened on the plant (and would be bad input on a first phase).
@@ -105,7 +114,10 @@ def suffix_problem(problem, j: int):
                             getattr(ph, "reset", None) is None else
                             {"name": names[i], "reset": None})
               for i, ph in enumerate(problem.phases) if i >= j]
-    sub = problem.model_copy(update={"phases": phases, "horizon": None})
+    update = {"phases": phases, "horizon": None}
+    if x0 is not None:
+        update["initial"] = {name: float(v) for name, v in zip(problem.states, x0)}
+    sub = problem.model_copy(update=update)
     sub.source = problem.source
     return sub
 
@@ -145,14 +157,59 @@ class Controller:
         self.durations = [ph.duration for ph in problem.phases]
         self.starts = np.concatenate([[0.0], np.cumsum(self.durations)])
         self.smoothing = prep.smoothing
-        backend = prep.backend.name
+        self.backend = backend = prep.backend.name
         self.preps = {0: prep}
+        #: Suffixes whose build refused the file's initial state at their
+        #: first phase's start (a state bound or path constraint of a later
+        #: phase that x0 violates at t = 0): the file passed its own checks,
+        #: so the refusal is of a start state no solve uses; built by
+        #: :meth:`prep_for` from the plant's state when the loop gets there.
+        self.deferred: dict[int, ProblemError] = {}
         for j in sorted(set(sample_phases) - {0}):  # (receding: the plant's phases, when it
-            self.preps[j] = api.Prepared(suffix_problem(problem, j), backend)  # switches)
+            try:                                    # switches)
+                self.preps[j] = api.Prepared(suffix_problem(problem, j), backend)
+            except ProblemError as exc:
+                self.deferred[j] = exc
         self.compile_s = sum(p.compile_s for k, p in self.preps.items() if k)
         # The method's first-call work (ddp's stagewise kernels) on every base
         # layout now, so each restart shares it and the loop compiles nothing.
         self.compile_s += sum(p.warm(self.method) for p in self.preps.values())
+
+    def prep_for(self, j: int, starts) -> "api.Prepared":
+        """The prepared problem from phase ``j`` on.
+
+        Parameters
+        ----------
+        j : int
+        starts : iterable of ndarray or None
+            Start states to build a deferred suffix from, tried in order (the
+            plant's measured state, then the latest plan's state at the
+            phase's start); the user states first, None skipped.  A suffix
+            built up front ignores them.
+
+        Raises
+        ------
+        PlanFailed
+            No start state given passes the suffix's start checks.
+        """
+        if j in self.preps:
+            return self.preps[j]
+        n = len(self.problem.states)
+        for x in starts:
+            if x is None:
+                continue
+            try:
+                prep = api.Prepared(suffix_problem(self.problem, j, np.asarray(x)[:n]),
+                                    self.backend)
+            except ProblemError:
+                continue
+            self.compile_s += prep.compile_s + prep.warm(self.method)
+            self.preps[j] = prep
+            del self.deferred[j]
+            return prep
+        name = self.problem.phase_names[j]
+        raise PlanFailed(f"the problem from phase '{name}' on cannot start from the "
+                         f"plant's state: {self.deferred[j]}")
 
     def horizon_of(self, t_s: float, phase: int, step: int) -> tuple[int, list[int], list[float]]:
         """(first phase, steps, durations) of the problem solved at ``t_s``."""
@@ -185,7 +242,7 @@ class Controller:
         result : Result
         """
         first, steps, durations = self.horizon_of(t_s, phase, step)
-        base = self.preps[first]
+        base = self.prep_for(first, [y, None if warm is None else warm.X[0]])
         layout = restart(base.layout, x0=np.asarray(y, float), t0=float(t_s), steps=steps,
                          durations=durations)
         prep = copy.copy(base)

@@ -222,6 +222,8 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
             y = sim.x.copy()
             y[:nu] += measure[g]
             warm = plan.shifted(prev_n) if plan is not None else None
+            # a suffix the file's x0 could not start is built now, outside the solve's time
+            controller.prep_for(pj, [y, None if warm is None else warm.X[0]])
             tic = time.perf_counter()
             new, res = controller.solve(y, t_s, j, k, warm,
                                         max_iter=problem.solver.max_iter if s == 0 else None)

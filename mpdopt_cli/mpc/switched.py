@@ -33,7 +33,9 @@ current phase's from the sample time, a later phase's from the plant's
 actual switch, each phase's last control held past its planned end.  With
 ``feedback = true`` and gains in the plan (method ddp), u = U_k + K_k (y -
 X_k) on the steps of the phase the sample started in, y measured at each
-step's start; after a plant switch within a sample the plan's controls are
+step's start, unless that phase ends by its guard (the gains hold the
+plan's durations, and the plant's crossing is not the plan's: see
+:class:`_Feedback`); after a plant switch within a sample the plan's controls are
 applied as they are (the gains and states of the next phase are the plan's
 from its planned switch, not the plant's).
 """
@@ -121,7 +123,15 @@ def _control(plan: Plan, phase: int, since: float, t_anchor: float):
 class _Feedback:
     """u = U_k + K_k (y - X_k) on the sample's own phase (see the module's docstring)."""
 
-    def __init__(self, sym, sigma_m: np.ndarray, seed: int) -> None:
+    def __init__(self, sym, sigma_m: np.ndarray, seed: int,
+                 ends: list[str | None] | None = None) -> None:
+        # ddp's gains on the states hold every phase's duration at the plan's
+        # (the durations' columns of its gains are left out): right where the
+        # plan's switch time is the plant's (a fixed phase, a commanded
+        # switch), not in a guarded phase, whose end the plant's crossing
+        # decides: there they drive the state to the plan's switch point at
+        # the plan's switch time, against the crossing that re-planning moves
+        self.guarded = [k == "guard" for k in (ends or [])]
         self.lower, self.upper = sym.control_lower, sym.control_upper
         self.bounded = not sym.smoothing and bool(np.isfinite(self.lower).any()
                                                   or np.isfinite(self.upper).any())
@@ -134,7 +144,8 @@ class _Feedback:
         self.t0 = None
 
     def apply(self, plan: Plan, u, k: int, x: np.ndarray, t: float, phase: int):
-        if plan.per_gains is None or phase != plan.first or k >= len(plan.per_gains[0]):
+        if plan.per_gains is None or phase != plan.first or k >= len(plan.per_gains[0]) \
+                or (phase < len(self.guarded) and self.guarded[phase]):
             return u
         if self.t0 is not None and abs(t - self.t0) <= SNAP:
             y = self.y0
@@ -240,7 +251,7 @@ def _solve(controller: Controller, problem, st: _State, y, t_s: float, warm: Pla
            max_iter: int, receding: bool):
     j = st.phase
     steps, durations, bounds, horizon = _horizon(problem, st, t_s, warm, receding)
-    base = controller.preps[j]
+    base = controller.prep_for(j, [y, _phase_start(warm, j)])
     layout = base.layout.restart(x0=np.asarray(y, float), t0=float(t_s), steps=steps,
                                  durations=durations, duration_bounds=bounds, horizon=horizon)
     prep = copy.copy(base)
@@ -263,6 +274,13 @@ def _solve(controller: Controller, problem, st: _State, y, t_s: float, warm: Pla
     if solve_failed(result):
         return None, result
     return _plan_of(layout, result, steps, j, controller.smoothing, t_s), result
+
+
+def _phase_start(plan: Plan | None, j: int):
+    """The plan's state at the start of phase ``j`` (after its reset), or None."""
+    if plan is None or not plan.first <= j < plan.first + len(plan.per_x):
+        return None
+    return plan.per_x[j - plan.first][0]
 
 
 def _noise(sym, mpc, seed: int, samples: int, nu: int):
@@ -302,7 +320,7 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
             longest = min(longest, float(problem.horizon))
         S_max = int(math.ceil(longest / Ts * (1 - 1e-12))) + 1
     process, measure, sigma_m = _noise(sym, mpc, seed, S_max, nu)
-    feedback = _Feedback(sym, sigma_m, seed) if controller.feedback else None
+    feedback = _Feedback(sym, sigma_m, seed, ends) if controller.feedback else None
 
     sim, st = _Sim(plant, sym.smoothing), _State()
     rows_t, rows_phase, rows_x, rows_y, rows_u, rows_v = [], [], [], [], [], []
@@ -316,6 +334,8 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
             t_s = t
             y = sim.x.copy()
             y[:nu] += measure[s]
+            # a suffix the file's x0 could not start is built now, outside the solve's time
+            controller.prep_for(st.phase, [y, _phase_start(plan, st.phase)])
             tic = time.perf_counter()
             new, res = _solve(controller, problem, st, y, t_s, plan,
                               problem.solver.max_iter if s == 0 else controller.max_iter,

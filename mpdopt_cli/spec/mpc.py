@@ -159,11 +159,9 @@ def _check_decided(problem: Any, mpc: Mpc) -> None:
     plant's last phase ends (``duration`` cannot be set).  Receding: it runs
     ``duration`` (a whole number of samples); ``horizon`` is refused (once
     the plant has left a phase, what the remaining phases should sum to is
-    not the file's).  Feedback gains through a guard need ddp through its
-    reset and its guard's equality, which it does not take yet.
+    not the file's).
     """
     file = problem.source
-    names = problem.phase_names
     Ts = mpc.sample_time
     if mpc.mode == "shrinking" and mpc.duration is not None:
         raise ProblemError("the loop ends where the plant's last phase ends (a phase's end "
@@ -189,13 +187,6 @@ def _check_decided(problem: Any, mpc: Mpc) -> None:
         if samples > MAX_SAMPLES:
             raise ProblemError(f"{samples:,} samples; at most {MAX_SAMPLES:,}", file=file,
                                path="mpc.sample_time")
-    for i, ph in enumerate(problem.phases):
-        if mpc.feedback and getattr(ph, "guard", None) is not None:
-            raise ProblemError(f"feedback gains come from the ddp method, which does not "
-                               f"yet solve through the guard of phase '{names[i]}' (its "
-                               "equality is a hard constraint on an optimised duration, "
-                               "and a reset may follow it)", file=file, path="mpc.feedback",
-                               hint="set feedback = false")
 
 
 def _check_grid(problem: Any, mpc: Mpc) -> None:

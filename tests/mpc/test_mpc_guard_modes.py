@@ -1,4 +1,4 @@
-"""Guarded problems in every loop mode: receding, with smoothing, and what feedback does.
+"""Guarded problems in every loop mode: receding, with smoothing, and ddp's feedback.
 
 The model is the dropped ball of ``test_mpc_guards.py``, steered to
 y = 0.5 m at 0.5 s after its bounce (e = 0.8), on the RK4 plant with no
@@ -106,15 +106,101 @@ def test_smoothing_carries_the_control_state_through_the_reset():
     assert loop.open_loop_switch_times == [pytest.approx(planned, abs=1e-6 / 4.0)]
 
 
-def test_feedback_with_a_guard_is_refused_until_ddp_takes_guards(tmp_path):
-    path = write(tmp_path, loop_text().replace("max_iter = 30\n",
-                                               "max_iter = 30\nfeedback = true\n"))
-    result = CliRunner().invoke(app, ["mpc", str(path), "--out", str(tmp_path / "r")],
-                                env={"COLUMNS": "200", "NO_COLOR": "1"})
-    text = " ".join(result.output.split())
-    assert result.exit_code == 2, result.output
-    assert "`mpc.feedback`" in text and "guard of phase 'flight'" in text and "p.toml" in text
-    assert not (tmp_path / "r").exists()
+#: The ball planned by ddp (model g = 9.81) on a plant whose g is 9.0: the
+#: ball falls slower than planned, so the plant leaves every plan.
+DDP = loop_text("rk4", "parameters = { g = 9.0 }").replace('method = "lbfgs"', 'method = "ddp"')
+
+
+def _ddp_loop(feedback: bool):
+    """The mismatched ddp loop and every sample's Result (in sample order)."""
+    from mpdopt_cli import api
+    from mpdopt_cli.mpc import switched
+
+    text = DDP.replace("max_iter = 30\n", "max_iter = 30\nfeedback = true\n" if feedback
+                       else "max_iter = 30\n", 1)
+    results, original = [], api.solve
+
+    def solve(prep, **kw):
+        result = original(prep, **kw)
+        results.append(result)
+        return result
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(switched.api, "solve", solve)
+        loop = run_mpc(_problem(text), replay=False)
+    return loop, results
+
+
+@pytest.fixture(scope="module")
+def fed():
+    """(loop with feedback, its results, loop without, its results); one ddp model."""
+    return (*_ddp_loop(True), *_ddp_loop(False))
+
+
+def _row(tr, t: float) -> int:
+    (rows,) = np.nonzero(np.isclose(tr.t, t, rtol=0, atol=1e-12))
+    return int(rows[-1])  # a switch's two rows: x+ is the later one
+
+
+def test_ddp_gains_through_the_guard_one_array_per_phase(fed):
+    loop, results, _, _ = fed
+    assert loop.status == 0, loop.message and loop.method == "ddp"
+    assert len(results) == len(loop.t) - 1
+    (t_hit,) = loop.switch_times
+    for t_s, result in zip(loop.t, results):
+        # the gains on the model's states (n = 2, m = 1) of each phase of the
+        # re-planned problem: both phases before the bounce (the flight's steps
+        # in proportion to what it has left), the after-bounce phase alone after
+        steps = [len(u) - 1 for u in np.split(result.u, np.cumsum(
+            [len(g) + 1 for g in result.gains])[:-1])]
+        assert [g.shape for g in result.gains] == [(N, 1, 2) for N in steps]
+        assert len(result.gains) == (2 if t_s < t_hit else 1)
+        assert all(np.isfinite(g).all() for g in result.gains)
+    assert [g.shape for g in results[0].gains] == [(10, 1, 2), (10, 1, 2)]
+
+
+def test_feedback_applies_the_gains_after_the_bounce_and_the_plan_before(fed):
+    loop, results, _, _ = fed
+    tr = loop.closed_loop
+    (t_hit,) = loop.switch_times
+    checked = {"after": 0, "flight": 0}
+    for t_s, result in zip(loop.t[:-1], results):
+        if len(result.gains[0]) < 2:  # the last step: applied from its sample, no later one
+            continue
+        if t_s > t_hit:  # after the bounce: a fixed phase, u = U_k + K_k (x - X_k)
+            k, t_k = 1, t_s + float(result.t[1] - result.t[0])
+            U, X, K = result.u[k], result.x[k], result.gains[0][k]
+            x = tr.x[_row(tr, t_k)]
+            expected = U + K @ (x - X)
+            assert np.abs(K @ (x - X)).max() > 1e-4  # the plant has left the plan
+            assert tr.u[_row(tr, t_k)] == pytest.approx(expected, rel=0, abs=1e-12)
+            checked["after"] += 1
+        elif t_s + 0.1 < t_hit:  # in flight, the guard's phase: the plan alone
+            h = float(result.t[1] - result.t[0])
+            t_k = t_s + h
+            x = tr.x[_row(tr, t_k)]
+            assert np.abs(result.gains[0][1] @ (x - result.x[1])).max() > 1e-4
+            assert tr.u[_row(tr, t_k)] == pytest.approx(result.u[1], rel=0, abs=1e-12)
+            checked["flight"] += 1
+    assert checked["after"] >= 3 and checked["flight"] >= 2
+    # the sample the bounce falls in: after the plant's switch the plan's
+    # after-bounce controls as they are (timed from the plant's switch)
+    s = int(np.searchsorted(loop.t, t_hit)) - 1
+    result = results[s]
+    N0 = len(result.gains[0])
+    after = result.u[N0 + 1:]
+    i = _row(tr, t_hit)
+    assert tr.u[i] == pytest.approx(after[0], rel=0, abs=1e-12)
+
+
+def test_feedback_ends_no_worse_than_the_plan_alone_on_a_mismatched_plant(fed):
+    loop, _, plain, _ = fed
+    assert plain.status == 0, plain.message
+    (fb,), (no_fb,) = loop.final_residuals, plain.final_residuals
+    # measured: 0.0469 with the gains after the bounce, 0.0516 without; with
+    # the gains in the flight too (the duration held at the plan's), 0.0582
+    assert fb["closed_loop"] <= no_fb["closed_loop"]
+    assert loop.closed_loop_cost <= plain.closed_loop_cost
 
 
 @pytest.mark.parametrize("extra, key, words", [
