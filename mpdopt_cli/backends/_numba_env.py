@@ -230,12 +230,22 @@ def _enable_cache(dispatcher) -> None:
         dispatcher._cache = _LazyCache(dispatcher.py_func)
 
 
-def njit(*args, cache: bool = False, **options):
+def njit(*args, cache: bool = False, inner: bool = False, **options):
     """``numba.njit`` with mpdopt's cache for ``cache=True`` (see the module).
 
     Used as ``@njit`` or ``@njit(cache=True, error_model="numpy", ...)``;
     the other options go to numba unchanged.
+
+    ``inner=True`` marks a function that only compiled code calls (a phase
+    function, a kernel of a sweep): numba then builds no CPython wrapper for
+    it (``no_cpython_wrapper``), which is about a sixth of a cold compile of
+    the generated modules (bench/compile_time.md) and changes nothing in the
+    machine code its callers run.  Calling such a function from Python
+    raises numba's ``TypeError``.
     """
+    if inner:
+        options["no_cpython_wrapper"] = True
+
     def decorate(func):
         dispatcher = numba.njit(**options)(func)
         if cache:

@@ -19,6 +19,7 @@ adds R_tᵀλ to the adjoint of the phase's start.
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numba  # noqa: F401  (import error → backend unavailable)
@@ -31,7 +32,7 @@ from .base import (Backend, Evaluation, failure_point, node_seeds, node_time_adj
                    node_time_grid)
 
 _KERNELS = '''
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inner=True)
 def forward_nt_{i}(x0, U, p, t0, h, X):
     # The same arithmetic as forward_{i}, keeping no stage tape (cost only).
     N = U.shape[0]
@@ -106,7 +107,7 @@ def backward_seed_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, seed):
 #: The adjoint of one phase's steps (``backward_ws_{i}``); formatted plain and with
 #: node-term seeds (``backward_seedws_{i}``).
 _BACKWARD_WS = '''
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inner=True)
 def {name}_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new{seed_arg}):
     # backward_{i} with its work arrays passed in (callers that run it one
     # step at a time allocate them once).  Each stage's adjoint is one
@@ -248,9 +249,16 @@ def _sweep_source(model) -> str:
     # A non-finite last node makes J NaN (0·x is 0 for finite x, NaN else):
     # RK4 never makes a non-finite state finite again, so the last node
     # stands for the trajectory and the caller tests J alone.
+    # The adjoint calls backward_ws_{i} with work arrays allocated once here,
+    # not the allocating wrapper backward_{i}: the same arithmetic, and one
+    # function less for numba to compile (and LLVM to optimise again, inlined)
+    # per phase body.
     lines += ["    for j in range(n):", f"        J += 0.0 * X[offs[{P}] + {P - 1}, j]",
               "    if not grad:", "        return J",
               "    lam = np.zeros(n, dt)", "    Phx = np.empty(n, dt)", "    Phu = np.empty(m, dt)",
+              "    w_pw = np.empty(p.shape[0] + n + 1, dt)", "    w_gk = np.empty(m, dt)",
+              "    w_kbar = np.empty((4, n), dt)", "    w_Xb = np.empty(n, dt)",
+              "    w_lam = np.empty(n, dt)",
               "    after = zero"]
     for i in range(P - 1, -1, -1):
         lines += [
@@ -258,8 +266,8 @@ def _sweep_source(model) -> str:
             f"    eb = point_grad_{i}(X[b + {i}], U[b - 1], p, te_{i}, Phx, Phu)",
             "    for j in range(n):",
             "        lam[j] += Phx[j]",
-            f"    hb, sb = backward_{i}(S[a:b], K[a:b], Ls[a:b], U[a:b], p, t0_{i}, h_{i}, lam, "
-            "gU[a:b], grad > 1)",
+            f"    hb, sb = backward_ws_{i}(S[a:b], K[a:b], Ls[a:b], U[a:b], p, t0_{i}, h_{i}, lam, "
+            "gU[a:b], grad > 1, w_pw, w_gk, w_kbar, w_Xb, w_lam)",
             "    for j in range(m):",
             "        gU[b - 1, j] += Phu[j]",
             f"    out[{2 * P + i}] = hb / (b - a) + eb + after + tw",
@@ -308,14 +316,29 @@ def body_aliases(names, bodies: list[int]) -> str:
                    for name in names)
 
 
+#: Phase functions only compiled code calls (the kernels, the stagewise
+#: module): compiled without a CPython wrapper (``inner`` of :func:`njit`).
+#: The others (``point``, ``point_grad``, ``reset``) are also called from
+#: Python, by :meth:`NumbaBackend._phase_sweeps`.
+INNER_FUNCTIONS = ("rhs", "vjp", "jac")
+
+
+def decorate(source: str) -> str:
+    """Every function of ``source`` with the generated modules' decorator."""
+    def repl(match):
+        base = re.sub(r"_\d+$", "", match.group(1))  # rhs_3 → rhs
+        inner = ", inner=True" if base in INNER_FUNCTIONS else ""
+        return f'@njit(cache=True, error_model="numpy"{inner})\n{match.group(0)}'
+    return re.sub(r"^def (\w+)\(", repl, source, flags=re.M)
+
+
 def module_source(model) -> str:
     """The whole generated module: phase functions and kernels.
 
     The kernels are written once per phase body (:func:`phase_bodies`), the
     phases that repeat a body get aliases of its kernels.
     """
-    funcs = (model.sources["numba"] + "\n\n" + adjoint_source(model)).replace(
-        "def ", '@njit(cache=True, error_model="numpy")\ndef ')
+    funcs = decorate(model.sources["numba"] + "\n\n" + adjoint_source(model))
     bodies = phase_bodies(model)
     # n and m as literals: loops of known length unroll (2x faster on small n)
     kernels = "".join(_KERNELS.format(i=j, n=model.n, m=model.m, step=rk4_step(j, "k", 8),

@@ -68,17 +68,35 @@ CASES = [
 ]
 
 
+def solve_in_process(problem, out):
+    """``mpdopt solve PROBLEM --out OUT`` through the command's own app, in this
+    process: (exit code, stderr).  The same error boundary as the installed
+    command, without a new interpreter's imports per case; the first case
+    runs the real command (:func:`run_mpdopt`) too."""
+    from typer.testing import CliRunner
+
+    from mpdopt_cli.cli import app
+    result = CliRunner().invoke(app, ["solve", str(problem), "--out", str(out)])
+    # exit 2 comes only from the boundary's typer.Exit (a crash is exit 1)
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    return result.exit_code, result.stderr
+
+
 @pytest.mark.parametrize("old,new,message,path", CASES,
                          ids=[c[3] + ":" + (c[2] or c[1][:20]) for c in CASES])
 def test_bad_constraint_exits_2(tmp_path, old, new, message, path):
     assert old in BASE
     problem = tmp_path / "bad.toml"
     problem.write_text(BASE.replace(old, new, 1))
-    proc = run_mpdopt("solve", problem, "--out", tmp_path / "res", cwd=tmp_path)
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert "bad.toml" in proc.stderr and f"`{path}`" in proc.stderr, proc.stderr
-    assert message.lower() in proc.stderr.lower(), proc.stderr
+    if (old, new) == CASES[0][:2]:
+        proc = run_mpdopt("solve", problem, "--out", tmp_path / "res", cwd=tmp_path)
+        code, stderr = proc.returncode, proc.stderr
+    else:
+        code, stderr = solve_in_process(problem, tmp_path / "res")
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    assert "bad.toml" in stderr and f"`{path}`" in stderr, stderr
+    assert message.lower() in stderr.lower(), stderr
     assert not (tmp_path / "res").exists()
 
 
