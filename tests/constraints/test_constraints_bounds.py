@@ -38,11 +38,7 @@ def bryson_denham(method: str) -> dict:
             "cost": {"Qu": 1.0},
             "point_constraint": {"f": ["x", "v + 1"], "Q": 1e2, "hard": True},
         }],
-        # the compiled backend: the methods' 200-odd iterations of the outer
-        # loop cost 17 CPU-s with the reference, 7 s of compile once (the
-        # three tests share the model: step counts are run-time inputs) and
-        # under 2 s of solve with it; the same J and iterations either way
-        "solver": {"method": method, "backend": "numba", "constraint_tol": 1e-8},
+        "solver": {"method": method, "backend": "numpy", "constraint_tol": 1e-8},
     }
 
 
