@@ -8,7 +8,14 @@ the same ``_Sim`` record the loop of ``run_mpc`` uses, with the same noise
 one measurement per step node) and the same schedule (``schedule``: samples,
 steps per sample, shrinking horizon).  Ipopt's loop applies each plan's
 controls over the sample, open loop between samples (it has no feedback
-gains); mpdopt's applies what ``[mpc]`` says (on cartpole-mpc, ddp's gains).
+gains); mpdopt's applies what ``[mpc]`` says (by default, ddp's gains).
+
+The default problem is ``problems/cartpole-swingup.toml`` with the ``[mpc]``
+tables of ``DEFAULT_SET`` (``--set`` overrides: a shrinking 2 s horizon
+re-planned every 40 ms, 10 warm-started iterations per sample, ddp's gains,
+a 20 % heavier pole, a push near t = 0.6 s, process and sensor noise).  The
+loop written here needs the shrinking mode; problems/cartpole-mpc.toml is
+receding.
 
 Ipopt's controller: at every sample the multiple-shooting NLP of the
 remaining steps (one NLP per remaining horizon length, built before the loop,
@@ -18,8 +25,10 @@ warm-started from the previous solution shifted by one sample: primal
 variables and multipliers (``warm_start_init_point``).  The first plan is
 solved cold, as mpdopt's is, and is not one of the per-sample times.
 
-Run: ``.venv/bin/python bench/mpc.py [problems/cartpole-mpc.toml]`` from the
-repository root; writes bench/mpc.md (``--out``).
+Run: ``.venv/bin/python bench/mpc.py [PROBLEM] [--set KEY=VALUE ...]`` from
+the repository root; writes bench/mpc.md (``--out``).  Without PROBLEM, the
+default file and ``DEFAULT_SET`` (then any ``--set``); with PROBLEM, that file
+and the ``--set`` given only.  ``--repeats 1`` is the shortest run.
 """
 
 from __future__ import annotations
@@ -46,7 +55,22 @@ from mpdopt_cli.mpc.plant import Plant  # noqa: E402
 from mpdopt_cli.spec.mpc import check_mpc  # noqa: E402
 from timing import fmt_s, machine, table, write_keeping_section  # noqa: E402
 
-DEFAULT = ROOT / "problems" / "cartpole-mpc.toml"
+DEFAULT = ROOT / "problems" / "cartpole-swingup.toml"
+# The closed loop this bench measures, written as ``--set`` overrides of
+# DEFAULT (which has no [mpc] table; the overrides create it): the shrinking
+# loop the Ipopt controller below is written for.
+DEFAULT_SET = (
+    "mpc.sample_time=0.04",                 # 2 steps of the 100-step grid
+    'mpc.mode="shrinking"',                 # the end time stays at 2 s
+    "mpc.max_iter=10",                      # per sample, warm-started
+    "mpc.feedback=true",                    # ddp's gains between the samples' updates
+    "mpc.plant.parameters={ m2 = 0.36 }",   # the pole is 20 % heavier than modelled
+    'mpc.plant.disturbance={ dq1 = "2*exp(-((t - 0.6)/0.05)**2)" }',  # a push near t = 0.6 s
+    "mpc.plant.process_noise={ dq2 = 0.05 }",
+    "mpc.plant.measurement_noise={ q1 = 0.002, q2 = 0.002 }",
+    'mpc.plant.integrator="dop853"',
+    "mpc.plant.seed=0",
+)
 
 
 class IpoptController:
@@ -200,14 +224,23 @@ def _stats(s: np.ndarray) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("problem", nargs="?", default=str(DEFAULT))
+    parser.add_argument("problem", nargs="?", default=None,
+                        help="a one-phase problem file with a shrinking [mpc] "
+                             "(default: cartpole-swingup.toml with DEFAULT_SET)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override a value of the problem "
+                        "(after DEFAULT_SET when PROBLEM is left out); repeatable")
     parser.add_argument("--repeats", type=int, default=3,
                         help="loops per controller; the per-sample times are medians over them")
     parser.add_argument("--out", default=str(HERE / "mpc.md"))
     args = parser.parse_args()
-    path = Path(args.problem)
-    problem = load_problem(path)
+    path = DEFAULT if args.problem is None else Path(args.problem)
+    sets = (list(DEFAULT_SET) if args.problem is None else []) + list(args.overrides)
+    problem = load_problem(path, overrides=sets)
     mpc = check_mpc(problem)
+    if mpc.mode != "shrinking":  # before any compile: the Ipopt loop needs it
+        parser.error(f"{path}: [mpc] mode is '{mpc.mode}'; the Ipopt loop is written "
+                     "for the shrinking mode (--set mpc.mode=shrinking)")
     Ts = mpc.sample_time
     prep = prepare(problem, backend="numba")
     run_mpc(problem, prep=prep, replay=False)  # warm-up: the controller's kernels compiled
@@ -219,9 +252,9 @@ def main() -> None:
                 "cost": r.closed_loop_cost, "iterations": r.iterations[1:],
                 "residual": next((e["closed_loop"] for e in r.final_residuals), None)}
 
-    mp_rows = {f"feedback {'on' if mpc.feedback else 'off'} (the file)": mp_loop(problem)}
+    mp_rows = {f"feedback {'on' if mpc.feedback else 'off'} (the problem)": mp_loop(problem)}
     if mpc.feedback:  # the loop Ipopt closes: the plan's controls only
-        mp_rows["feedback off"] = mp_loop(load_problem(path, overrides=["mpc.feedback=false"]))
+        mp_rows["feedback off"] = mp_loop(load_problem(path, overrides=sets + ["mpc.feedback=false"]))
     mp = mp_rows[next(iter(mp_rows))]["result"]
     mp_open = next((e["open_loop"] for e in mp.final_residuals), None)
 
@@ -263,12 +296,19 @@ def main() -> None:
                   "real-time factor (median / Ts)", "iterations / sample (median)",
                   "per iteration", "closed-loop J", "final \\|f\\|",
                   "median / Ipopt's (converged)", "(J − J_Ipopt) / J_Ipopt"], rows)
-    cmd = "`.venv/bin/python bench/mpc.py " + (
-        "" if path.resolve() == DEFAULT else str(args.problem)) + "`"
+    cmd = "`.venv/bin/python bench/mpc.py" + "".join(
+        [f" {args.problem}" if args.problem is not None else ""]
+        + [f" --set '{o}'" for o in args.overrides]) + "`"
+    if args.problem is None:
+        setup = ("Problem `cartpole-swingup.toml` with the `[mpc]` tables of "
+                 "`DEFAULT_SET` in `bench/mpc.py` (`--set` overrides: " +
+                 ", ".join(f"`{o}`" for o in DEFAULT_SET) + ")")
+    else:
+        setup = f"Problem `{path.name}`"
     doc = ("# Closed-loop MPC: mpdopt against CasADi + Ipopt\n\n"
-           f"Produced by {cmd.replace(' `', '`')} (`bench/mpc.py`, its docstring says how "
+           f"Produced by {cmd} (`bench/mpc.py`, its docstring says how "
            "the two loops are made the same).\n\n" + "\n".join(machine(ROOT)) + "\n\n"
-           f"Problem `{path.name}`: {len(mp.solve_s)} samples, Ts = {Ts:g} s, "
+           f"{setup}: {len(mp.solve_s)} samples, Ts = {Ts:g} s, "
            f"{mpc.mode} horizon, the plant of `[mpc.plant]` (seed {mp.seed}). Times are the "
            "per-sample solve only (the first plan, solved cold before the plant starts, "
            f"excluded), medians over {args.repeats} loops per sample. mpdopt: numba backend, "
