@@ -17,7 +17,18 @@ sample's solve time (:meth:`Controller.prep_for`).
 
 Warm start: the previous plan shifted by Ts, its last control repeated.  A
 solve that fails (a non-finite trajectory) is counted and the shifted
-previous plan is applied instead.
+previous plan is applied instead.  Where the previous solve left feedback
+gains (method ddp), a second candidate is the shifted plan rolled out on the
+model from the measured state with them, u_k = U_k + K_k (x_k - X_k): through
+an unstable stretch the open-loop controls drift far from the plan within a
+few steps, the fed-back ones stay near it; but right after a mismatch the
+gains can be large and the rollout worse.  So J of both is evaluated on the
+restarted layout and the solve starts from the lower (the open-loop one on a
+tie, and always without gains: the loop is then as before).  Off by default
+(:data:`WARM_FEEDBACK`): a lower J to start from is not a better sample's
+plan on every problem (on the rover of rover-upright-smooth.toml against a
+heavier arm, the loop then ends further from upright with the lifted end
+penalty at 1e3, nearer with it at 1e6 or 1e2).
 
 Hard constraints (section 6): every sample's solve enforces them on its own
 restarted grid (the same generated node functions, by
@@ -93,6 +104,11 @@ class Plan:
 #: Receding mode with hard constraints: start each sample's multipliers and
 #: penalties from the previous sample's, shifted like the controls.
 WARM_MULTIPLIERS = True
+
+#: With the previous solve's gains: also try the feedback rollout of the
+#: shifted plan as the warm start, and keep the candidate of lower J (off:
+#: the shifted plan alone, as the examples were measured with).
+WARM_FEEDBACK = False
 
 
 def restart(layout, *, x0: np.ndarray, t0: float, steps: list[int], durations: list[float]):
@@ -248,7 +264,11 @@ class Controller:
         prep = copy.copy(base)
         prep.layout = layout
         init = None
+        #: Which warm start this sample's solve began from ("shifted", "feedback", None).
+        self.last_warm = None
         if warm is not None:
+            warm, self.last_warm = self.choose_warm(prep, y, t_s, first, steps,
+                                                       durations, warm)
             init = layout.join(_split(warm.U, steps), np.asarray(durations, float))
             if self.hard and WARM_MULTIPLIERS and self.mode == "receding" \
                     and warm.constraint_state is not None and warm.result is not None:
@@ -261,6 +281,103 @@ class Controller:
         if failed(result):
             return None, result
         return self._plan(layout, result, durations, steps), result
+
+    def choose_warm(self, prep, y: np.ndarray, t_s: float, first: int, steps: list[int],
+                    durations: list[float], warm: Plan) -> tuple[Plan, str]:
+        """The warm start of lower J: the shifted plan, or its feedback rollout.
+
+        Parameters
+        ----------
+        prep : Prepared
+            With the sample's restarted layout.
+        y : ndarray, shape (n,)
+            The measured model state.
+        t_s : float
+            The sample's time.
+        first, steps, durations
+            The sample's horizon (:meth:`horizon_of`).
+        warm : Plan
+            The previous plan shifted by Ts.
+
+        Returns
+        -------
+        plan : Plan
+            ``warm``, or a copy with the feedback rollout's controls.
+        which : str
+            "shifted" or "feedback".
+        """
+        layout = prep.layout
+        if (not WARM_FEEDBACK or warm.gains is None or layout.node_controls
+                or any(self._guarded(first + j) for j in range(len(steps)))):
+            return warm, "shifted"
+        T = np.asarray(durations, float)
+        bounds = api.decision_bounds(prep)
+        U_fb = self._feedback_rollout(prep, y, t_s, first, steps, durations, warm, bounds)
+        if U_fb is None:
+            return warm, "shifted"
+
+        def cost(U):
+            w = layout.join(_split(U, steps), T)
+            if bounds is not None:
+                w = np.clip(w, bounds[0], bounds[1])
+            with np.errstate(all="ignore"):
+                J = float(layout.cost(w))
+            return J if np.isfinite(J) else np.inf
+
+        J_open, J_fb = cost(warm.U), cost(U_fb)
+        #: (J of the shifted plan, J of the feedback rollout) of the last choice.
+        self.last_warm_costs = (J_open, J_fb)
+        if not J_fb < J_open:
+            return warm, "shifted"
+        return Plan(U=U_fb, X=warm.X, h=warm.h, gains=warm.gains,
+                    constraint_state=warm.constraint_state, result=warm.result), "feedback"
+
+    def _guarded(self, i: int) -> bool:
+        """Whether phase ``i`` of the problem ends at a guard's crossing."""
+        return getattr(self.problem.phases[i], "guard", None) is not None
+
+    def _feedback_rollout(self, prep, y, t_s, first, steps, durations, warm: Plan, bounds):
+        """The controls of the shifted plan fed back on the model from ``y``, or None.
+
+        The model's RK4 on the sample's grid (the layout's own integrator),
+        with its parameters and the resets between phases: what the restarted
+        layout evaluates for these controls, step by step.
+        """
+        phases = prep.compiled.phases
+        p = np.asarray(prep.layout.p, float)
+        n = len(y)
+        need = sum(steps)
+        U = _split(warm.U, steps)
+        U = np.concatenate(U) if U else warm.U[:0]
+        X = warm.X
+        G = warm.gains
+        lo = hi = None
+        if bounds is not None and not self.smoothing:
+            m = U.shape[1]
+            lo, hi = bounds[0][:m], bounds[1][:m]  # (the bounds repeat every step)
+        out = np.empty_like(U)
+        x = np.array(y, float)
+        t = float(t_s)
+        k = 0
+        with np.errstate(all="ignore"):
+            for j, (N, T) in enumerate(zip(steps, durations)):
+                ph = phases[j]  # (the suffix's own phases: its first is `first`)
+                h = T / N
+                if j > 0 and ph.reset is not None:
+                    x = np.array(ph.reset(x[None], U[k:k + 1], p, np.array([t]))[0],
+                                 float).reshape(-1)
+                for i in range(N):
+                    kk = min(k, len(G) - 1, len(X) - 1)
+                    u = U[k] + G[kk][:, :n] @ (x - X[kk][:n])
+                    if lo is not None:
+                        u = np.minimum(np.maximum(u, lo), hi)
+                    out[k] = u
+                    x = _rk4(ph.rhs, x, u, p, t + i * h, h)
+                    k += 1
+                t += T
+        if k != need or not (np.isfinite(out).all() and np.isfinite(x).all()):
+            return None
+        return out
 
     def _warm_result(self, warm: Plan, steps: list[int]):
         """The previous Result with the shifted plan's inputs and multipliers.
@@ -310,6 +427,18 @@ def failed(result) -> bool:
     if result.status != 2:
         return False
     return getattr(result, "constraint_violation", None) is None
+
+
+def _rk4(rhs, x: np.ndarray, u: np.ndarray, p: np.ndarray, t: float, h: float) -> np.ndarray:
+    """One classical RK4 step of dx/dt = f(x, u, t) under the held input ``u``."""
+    def f(xs, ts):
+        return np.asarray(rhs(xs[None], u[None], p, np.array([ts]))[0][0], float)
+
+    k1 = f(x, t)
+    k2 = f(x + 0.5 * h * k1, t + 0.5 * h)
+    k3 = f(x + 0.5 * h * k2, t + 0.5 * h)
+    k4 = f(x + h * k3, t + h)
+    return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def _split(U: np.ndarray, steps: list[int]) -> list[np.ndarray]:
