@@ -26,7 +26,9 @@ from .backends.riccati import shifted_newton_step
 from .errors import ProblemError
 from .optimize import ddp, lbfgs, minimize
 from .optimize.base import one_scale
+from .status import outcome as method_outcome
 from .result import PhaseResult, Result
+from .status import Status
 from .spec import Problem, load_problem
 from .symbolic import build_model, compile_model
 from .symbolic.compile import CompiledModel
@@ -204,7 +206,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         if not np.isfinite(f0):
             opt = None
             w = w0
-            status, success = 2, False
+            status, success, cause = Status.FAILED, False, "trajectory_not_finite"
             message = "the trajectory is not finite at the initial guess"
             history, nit, gnorm = [float("inf")], 0, float("nan")
         else:
@@ -241,7 +243,8 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                         list(THIRD_PATH), done=nit + sum(o[2] for o in others))
                     others += more
             w = opt.x
-            status, success, message = int(opt.status), bool(opt.success), str(opt.message)
+            status, success, message = Status(opt.status), bool(opt.success), str(opt.message)
+            cause = opt.cause
             if stages:
                 message += " (after penalty continuation over " + ", ".join(
                     f"{f:g}" for f in stages) + ")"
@@ -259,14 +262,15 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
             layout.node_terms = hook
         failure = ev.failure
         if failure is not None:
-            status, success = 2, False
+            status, success, cause = Status.FAILED, False, "trajectory_not_finite"
             message = (f"the trajectory is not finite from t = {failure['time']:.6g} s "
                        f"in phase '{failure['phase']}'; " + message)
     result = _result(prep, w, ev, layout)
     if prep.hard is not None:
-        status, success, message = _constraint_results(prep, result, w, outcome, failure,
-                                                        status, success, message)
-    result.success, result.status, result.message = success, status, message
+        status, success, message, cause = _constraint_results(
+            prep, result, w, outcome, failure, status, success, message, cause)
+    result.success, result.status, result.message = success, Status(status), message
+    result.cause = cause
     result.nit, result.nfev = nit, layout.nfev
     result.cost_history = history
     if opt is not None:
@@ -501,9 +505,8 @@ def _final(layout, w, stages, run, callback, history, nit):
     opt = _minimize(layout, w, final_callback,
                     {**run, "max_iter": max(run["max_iter"] - nit, 0)})
     history += [float(c) for c in opt.cost_history[1:]]
-    if opt.status == 1 and nit:  # the limit is on all stages together
-        opt.message = opt.message.replace(f"in {run['max_iter'] - nit} iterations",
-                                          f"in {run['max_iter']} iterations")
+    if opt.cause == "max_iter" and nit:  # the limit is on all stages together
+        opt.message = method_outcome("max_iter", max_iter=int(run["max_iter"]))[2]
     return opt, history, nit + int(opt.nit)
 
 
@@ -524,8 +527,9 @@ def _constrained(prep: Prepared, w0: np.ndarray, stages: list[float], run: dict,
 
 
 def _constraint_results(prep: Prepared, result: Result, w: np.ndarray, outcome, failure,
-                        status: int, success: bool, message: str) -> tuple[int, bool, str]:
-    """Fill the constraint fields of ``result``; the solve's status, success and message.
+                        status: Status, success: bool, message: str,
+                        cause: str | None) -> tuple[Status, bool, str, str | None]:
+    """Fill the constraint fields of ``result``; the solve's status, success, message, cause.
 
     Converged needs the optimiser's own test and every violation within
     ``constraint_tol``; otherwise the message names the worst constraint.
@@ -542,17 +546,18 @@ def _constraint_results(prep: Prepared, result: Result, w: np.ndarray, outcome, 
     result.constraint_state = state
     if outcome is None:  # no solve ran (not finite at the start)
         result.penalty_capped, result.outer_iterations = False, 0
-        return status, success, message
+        return status, success, message, cause
     result.penalty_capped = bool(outcome.capped)
     result.outer_iterations = int(outcome.outer)
     if failure is not None:
-        return status, False, message
+        return status, False, message, cause
     message = outcome_message(outcome, entries, hard.tol, message)
     if outcome.converged and success:
-        return 0, True, message
+        return Status.CONVERGED, True, message, cause
     if outcome.reason == "stopped":
-        return status, False, message
-    return (1 if outcome.reason == "iterations" else 2), False, message
+        return status, False, message, cause
+    return (Status.MAX_ITER if outcome.reason == "iterations" else Status.FAILED), False, \
+        message, f"constraints_{outcome.reason}"
 
 
 def _minimize(layout: Layout, w: np.ndarray, callback, run: dict):
@@ -652,7 +657,7 @@ def _result(prep: Prepared, w: np.ndarray, ev, layout: Layout) -> Result:
             active[c] = float(np.mean(hit)) if len(col) else 0.0
     grad = layout.gradient_vector(ev, w) if ev.grad_u is not None else np.zeros_like(w)
     return Result(
-        problem=sym.name, success=False, status=2, message="", nit=0, nfev=0,
+        problem=sym.name, success=False, status=Status.FAILED, message="", nit=0, nfev=0,
         cost=float(ev.cost), cost_history=[], gradient_norm=float(np.max(np.abs(grad)))
         if grad.size else 0.0,
         state_names=list(sym.state_names), control_names=list(sym.control_names),

@@ -59,10 +59,21 @@ class Result:
         The problem's name.
     success : bool
         True when a stopping test (``tol`` or ``gtol``) was met.
-    status : int
-        0 converged, 1 iteration limit, 2 solver failure, 3 interrupted.
+    status : Status
+        :class:`~mpdopt_cli.status.Status` (an ``IntEnum``):
+        0 converged, 1 iteration limit, 2 solver failure, 3 stopped from
+        outside (a callback or an interrupt).
     message : str
-        Why it stopped, with the fix where there is one.
+        Why it stopped, with the fix where there is one (for people; code
+        reads ``status`` and ``cause``).
+    cause : str or None
+        Why it stopped, for code: the method's key of
+        :data:`~mpdopt_cli.status.OUTCOMES` (``"gtol_scaled"``,
+        ``"max_iter"``, ``"interrupted"``, ...), ``"trajectory_not_finite"``
+        where the final or initial trajectory is not finite, or
+        ``"constraints_<why>"`` where the hard-constraint loop decided
+        (``iterations``, ``stalled``, ``capped``, ``inner``, ``outer``);
+        None for a result read back from a folder.
     nit, nfev : int
         Iterations and cost evaluations.
     cost : float
@@ -120,6 +131,8 @@ class Result:
     source: str | None = None
     problem_spec: Any = None
     report_errors: list[str] = field(default_factory=list)
+    #: Why it stopped, for code (see the class docstring).
+    cause: str | None = None
     #: Feedback gains of the ddp method, per phase (N_i, m, n): between two
     #: plans u = u_plan + K (x - x_plan) at each step; None for other methods.
     gains: list[np.ndarray] | None = None

@@ -92,7 +92,7 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
     with progress:
         result = api.solve(prep, max_iter=max_iter, init=warm, callback=progress,
                            timings={"load_s": load_s, "compile_s": prep.compile_s})
-    interrupted = result.status == 3 and "interrupt" in result.message
+    interrupted = result.cause == "interrupted"
     try:
         api.write_results(result, folder, figures=figures, started=t0,
                           on_warning=lambda text: progress.note(f"warning: {text}"))

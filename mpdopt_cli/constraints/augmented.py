@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..status import outcome
 from .nodes import Multipliers, NodeConstraints, make_hook, phr
 
 #: Starting penalty of a constraint, in J per scaled unit squared, per max(1, |J_0|).
@@ -215,9 +216,8 @@ def solve(layout, nodes: NodeConstraints, w0: np.ndarray, run: dict, inner, *,
             opt, used = inner(w, {**run, "gtol": omega, "max_iter": max(budget, 0)}, each,
                               outer == 1)
             nit += int(used)
-            if opt.status == 1 and nit > used:  # the limit is on all outer iterations together
-                opt.message = opt.message.replace(f"in {budget} iterations",
-                                                  f"in {int(run['max_iter'])} iterations")
+            if opt.cause == "max_iter" and nit > used:  # the limit is on all outer iterations
+                opt.message = outcome("max_iter", max_iter=int(run["max_iter"]))[2]
             w = opt.x
             final = measure(layout, nodes, w)
             worst = float(np.max(final.violation, initial=0.0))

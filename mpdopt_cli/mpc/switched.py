@@ -269,7 +269,7 @@ def _solve(controller: Controller, problem, st: _State, y, t_s: float, warm: Pla
             U.append(_resampled(warm, j + i, N, durations[i], offset))
         init = layout.join(U, np.asarray(durations, float))
     result = api.solve(prep, init=init, max_iter=max_iter)
-    if result.status == 3 and "interrupt" in result.message:
+    if result.cause == "interrupted":
         raise KeyboardInterrupt
     if solve_failed(result):
         return None, result

@@ -15,13 +15,13 @@ the one table :data:`OUTCOMES`.
 
 from __future__ import annotations
 
-import re
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..status import OUTCOMES, Status, outcome  # noqa: F401  (re-exported)
 from .bounds import Box
 from .linesearch.base import LineSearch, Ray
 
@@ -88,32 +88,6 @@ def _float10(x) -> str:
     if np.isnan(x):
         return "       nan"
     return np.format_float_scientific(x, precision=3, pad_left=2, unique=False)
-
-#: Why a run stops: (status, success, message template).  Status 0 is
-#: converged, 1 the iteration limit, 2 a failure, 3 stopped from outside.
-OUTCOMES = {
-    "gtol": (0, True, "converged: projected gradient inf-norm {gnorm} < gtol {gtol}"),
-    "gtol_scaled": (0, True, "converged: projected gradient inf-norm {gnorm} < gtol {gtol} "
-                    "x {scale}, its value at the start (J {f}, at the start {f0})"),
-    "tol": (0, True, "converged: cost decrease {decrease} < tol {tol}"),
-    "stationary": (0, True, "converged: the projected gradient is exactly zero"),
-    "roundoff": (0, True, "converged: no further decrease at machine precision"),
-    "roundoff_scaled": (0, True, "converged: no further decrease at machine precision (the "
-                        "decrease left along the projected gradient, about {best}, is below "
-                        "{roundoff} |J| = {limit}; projected gradient inf-norm {gnorm})"),
-    "max_iter": (1, False, "not converged in {max_iter} iterations; raise `solver.max_iter` "
-                 "or loosen `solver.gtol`"),
-    "stalled": (2, False, "no progress in the last {count} iterations at iteration {nit} "
-                "(J and the projected gradient inf-norm {gnorm} no longer fall, and the "
-                "decrease left is above round-off); check the gradient"),
-    "line_search": (2, False, "line search failed at iteration {nit}, also along steepest "
-                    "descent ({reason}; projected gradient inf-norm {gnorm}); check the "
-                    "gradient, or loosen `solver.tol`/`solver.gtol`"),
-    "nonfinite_x0": (2, False, "the cost or its gradient is not finite at the initial "
-                     "guess; start from a point where the problem is defined"),
-    "callback": (3, False, "stopped by callback"),
-    "interrupted": (3, False, "interrupted"),
-}
 
 #: Options accepted through ``minimize(..., options=...)`` and their defaults.
 OPTIONS = {
@@ -219,19 +193,6 @@ def one_scale():
 
 
 #: A number's exponent without its leading zeros (1e-05 -> 1e-5), compiled at import.
-_EXPONENT = re.compile(r"e([+-])0*(\d)")
-
-
-def _num(v: float) -> str:
-    """Short scientific form: ``3.1e-11``, ``1e-10`` (no padded exponent)."""
-    return _EXPONENT.sub(r"e\1\2", f"{v:.2g}")
-
-
-def outcome(key: str, **values) -> tuple[int, bool, str]:
-    """Status, success flag and message of the outcome ``key``."""
-    status, success, template = OUTCOMES[key]
-    text = {k: (_num(v) if isinstance(v, float) else v) for k, v in values.items()}
-    return status, success, template.format(**text)
 
 
 class Objective:
@@ -397,7 +358,7 @@ def run(fun, x0, method: Method, line_search: LineSearch, *, box: Box, max_iter:
             x=st["x"].reshape(shape), fun=float(st["f"]),
             jac=None if st["g"] is None else st["g"].reshape(shape),
             nit=st["nit"], nfev=obj.nfev, njev=obj.njev, nhev=getattr(method, "nhev", 0),
-            status=status, success=success, message=message, cost_history=costs,
+            status=status, success=success, message=message, cause=key, cost_history=costs,
             step_history=steps, gradient_norm=gnorm, method=method.name,
             line_search=line_search.name)
 

@@ -443,7 +443,8 @@ def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: floa
             x=np.concatenate([U.reshape(-1), z]), fun=float(st["f"]),
             jac=None if g is None else g.copy(), nit=st["nit"],
             nfev=layout.nfev, njev=st["nhev"], nhev=st["nhev"], status=status,
-            success=success, message=message, cost_history=costs, step_history=steps,
+            success=success, message=message, cause=key, cost_history=costs,
+            step_history=steps,
             gradient_norm=float(np.max(np.abs(pg))) if pg is not None and pg.size else np.nan,
             method="ddp", line_search="rollout")
 

@@ -38,6 +38,7 @@ from mpdopt_cli.report.csv import (CONSTRAINTS_NAME, TRAJECTORY_NAME, has_constr
                                    write_trajectory)
 from mpdopt_cli.report.summary import SUMMARY_NAME, read_summary, write_summary
 from mpdopt_cli.result import PhaseResult, Result
+from mpdopt_cli.status import Status
 
 COMPARISON_NAME = "comparison"
 
@@ -474,7 +475,7 @@ def read_results(folder: str | Path) -> Result:
     try:
         result = Result(
             problem=str(data["problem"]), success=converged,
-            status=int(data.get("status", 0 if converged else 1)),
+            status=Status(int(data.get("status", 0 if converged else 1))),
             message=str(data.get("message", "")), nit=int(data.get("iterations", 0)),
             nfev=int(data.get("function_evaluations", 0)),
             cost=_number(data.get("cost")),
