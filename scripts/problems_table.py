@@ -366,6 +366,35 @@ def descriptions_of(files: list[Path], readme: str) -> dict[str, str]:
     return {f.stem: header_line(f) for f in files} | describe(readme)
 
 
+def kept_outcomes(readme: str) -> dict[str, Outcome]:
+    """The rows of the current table as outcomes (for ``--only``: rows not re-solved).
+
+    Parameters
+    ----------
+    readme : str
+        The text of ``problems/README.md``.
+
+    Returns
+    -------
+    dict
+        Problem stem to its :class:`Outcome` as the table records it (failed
+        rows are left out, so they are solved again).
+    """
+    body = readme.split(START, 1)[1].split(END, 1)[0]
+    kept = {}
+    for line in body.strip().splitlines()[2:]:
+        if not line.startswith("|"):
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        stem = re.fullmatch(r"`(.+)\.toml`", cells[0]).group(1)
+        if cells[2].startswith("failed:"):
+            continue
+        kept[stem] = Outcome(stem=stem, cost=float(cells[2]), iterations=int(cells[3]),
+                             converged=cells[-1] == "yes", wall_s=float(cells[5]),
+                             solve_s=float(cells[6]), message="", method=cells[4])
+    return kept
+
+
 def main(argv: list[str] | None = None) -> int:
     """Solve every example and write (or check) the results table.
 
@@ -383,13 +412,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true",
                         help="compare the table with fresh solves; write nothing")
+    parser.add_argument("--only", nargs="+", metavar="NAME", default=None,
+                        help="solve only these problems (names without .toml); the other "
+                             "rows keep their measured values")
     args = parser.parse_args(argv)
     files = problem_files()
     readme = PROBLEMS_README.read_text(encoding="utf-8")
     command = mpdopt_command()
+    kept = {} if args.only is None else kept_outcomes(readme)
+    if args.only is not None:
+        problem_files(args.only)  # unknown names are an error
     outcomes = []
     with tempfile.TemporaryDirectory(prefix="mpdopt-table-") as tmp:
         for path in files:
+            if args.only is not None and path.stem not in args.only and path.stem in kept:
+                outcomes.append(kept[path.stem])
+                continue
             print(f"solving {path.name} ...", file=sys.stderr, flush=True)
             outcomes.append(solve(command, path, Path(tmp) / path.stem))
     if args.check:
