@@ -26,6 +26,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/startup.py
 	$(BIN)/python bench/constraints.py
 	$(BIN)/python bench/mpc.py
+	$(BIN)/python bench/tape.py
+	$(BIN)/python bench/compile_time.py
 	$(BIN)/python bench/robustness.py --variants 20
 
 schema: $(STAMP)
