@@ -276,7 +276,7 @@ class Controller:
         # the file's method as `mpdopt solve` runs it ("auto" with its second path)
         result = api.solve(prep, init=init,
                            max_iter=self.max_iter if max_iter is None else max_iter)
-        if result.status == 3 and "interrupt" in result.message:
+        if result.cause == "interrupted":
             raise KeyboardInterrupt
         if failed(result):
             return None, result
