@@ -256,20 +256,33 @@ def parse_table(readme: str) -> dict[str, dict]:
     ValueError
         The markers are missing, or the table's header is not :data:`HEADER`.
     """
+    rows = {}
+    for stem, cells in _table_rows(readme):
+        failed = cells[2].startswith("failed:")
+        rows[stem] = {"cost": None if failed else float(cells[2]),
+                      "iterations": None if failed else int(cells[3]),
+                      "method": cells[4], "converged": cells[-1] == "yes"}
+    return rows
+
+
+def _table_rows(readme: str) -> list[tuple[str, list[str]]]:
+    """(stem, cells) of every row of the results table in ``readme``.
+
+    Raises
+    ------
+    ValueError
+        The markers are missing, or the table's header is not :data:`HEADER`.
+    """
     if START not in readme or END not in readme:
         raise ValueError(f"no {START} ... {END} block")
     body = readme.split(START, 1)[1].split(END, 1)[0]
     lines = [line for line in body.strip().splitlines() if line.startswith("|")]
     if not lines or lines[0] != HEADER:
         raise ValueError("the results table's header is not the one this script writes")
-    rows = {}
+    rows = []
     for line in lines[2:]:
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        stem = re.fullmatch(r"`(.+)\.toml`", cells[0]).group(1)
-        failed = cells[2].startswith("failed:")
-        rows[stem] = {"cost": None if failed else float(cells[2]),
-                      "iterations": None if failed else int(cells[3]),
-                      "method": cells[4], "converged": cells[-1] == "yes"}
+        rows.append((re.fullmatch(r"`(.+)\.toml`", cells[0]).group(1), cells))
     return rows
 
 
@@ -380,13 +393,8 @@ def kept_outcomes(readme: str) -> dict[str, Outcome]:
         Problem stem to its :class:`Outcome` as the table records it (failed
         rows are left out, so they are solved again).
     """
-    body = readme.split(START, 1)[1].split(END, 1)[0]
     kept = {}
-    for line in body.strip().splitlines()[2:]:
-        if not line.startswith("|"):
-            continue
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        stem = re.fullmatch(r"`(.+)\.toml`", cells[0]).group(1)
+    for stem, cells in _table_rows(readme):
         if cells[2].startswith("failed:"):
             continue
         kept[stem] = Outcome(stem=stem, cost=float(cells[2]), iterations=int(cells[3]),
