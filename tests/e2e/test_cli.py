@@ -100,9 +100,10 @@ def test_ctrl_c_writes_the_best_iterate(tmp_path):
                              "--set", "solver.max_iter=1000000", "--set", "solver.tol=0",
                              "--set", "solver.gtol=0", "--backend", "numpy"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    # Wait for the optimisation to start (progress lines on stderr).
-    deadline = time.time() + 120
+                            text=True, preexec_fn=_default_sigint)
+    # Wait for the optimisation to start (progress lines on stderr); on an
+    # empty cache the ddp kernels compile first (minutes on a loaded machine).
+    deadline = time.time() + 600
     line = ""
     while time.time() < deadline and "iter" not in line:
         line = proc.stderr.readline()
@@ -112,3 +113,13 @@ def test_ctrl_c_writes_the_best_iterate(tmp_path):
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["converged"] is False and "interrupt" in summary["message"]
     assert summary["cost"] <= summary["cost_history"][0]
+
+
+def _default_sigint() -> None:
+    """Start the command as a terminal would: Ctrl-C at its default disposition.
+
+    A test run launched in the background by a shell without job control
+    ignores SIGINT, and a child inherits that; the command would then never
+    see the signal this test sends.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -56,8 +56,10 @@ def test_ctrl_c_writes_the_partial_loop_and_exits_130(tmp_path):
     path = write(tmp_path, text)
     proc = subprocess.Popen([str(MPDOPT), "mpc", str(path), "--out", str(tmp_path / "r")],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    deadline = time.time() + 120
+                            text=True, preexec_fn=_default_sigint)
+    # Wait for the loop to start; on an empty cache the model compiles first
+    # (minutes on a loaded 2-core machine), and a signal then is another test.
+    deadline = time.time() + 600
     line = ""
     while time.time() < deadline and "sample" not in line:
         line = proc.stderr.readline()
@@ -95,3 +97,13 @@ def test_a_plant_that_blows_up_exits_1_with_the_partial_loop(tmp_path):
     assert summary["status"] == 1 and "not finite" in summary["message"]
     _, rows = read_csv(tmp_path / "r" / "closed_loop.csv")
     assert len(rows) == summary["samples"] + 1 < 6
+
+
+def _default_sigint() -> None:
+    """Start the command as a terminal would: Ctrl-C at its default disposition.
+
+    A test run launched in the background by a shell without job control
+    ignores SIGINT, and a child inherits that; the command would then never
+    see the signal this test sends.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
