@@ -252,6 +252,43 @@ def failure_point(states: np.ndarray, t_start: float, h: float, name: str) -> di
     return {"phase": name, "time": float(t_start + k * h), "node": k}
 
 
+def packed_evaluation(model, X, offs, res_offs, steps, t0: float, T, cost, node_cost,
+                      out, res, gU, gradient: bool, dtype) -> Evaluation:
+    """The :class:`Evaluation` of a sweep whose results lie in packed buffers.
+
+    The layout the compiled and the tape backends share: ``X`` the node
+    states of every phase one after the other (a switch node in both
+    phases), ``out`` the P running costs, the P point costs and dJ/dT,
+    ``res`` the point residuals at ``res_offs``, ``gU`` dJ/dU at step
+    offsets ``offs``.  A trajectory that is not finite names its first
+    phase and time (:func:`failure_point`) and gives J = inf.
+    """
+    P = len(model.phases)
+    states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]
+    failure = None
+    if not np.isfinite(X[:offs[-1] + P]).all():
+        for i, ph in enumerate(model.phases):
+            if not np.isfinite(states[i]).all():
+                failure = failure_point(states[i].real, t0,
+                                        float(np.real(T[i])) / steps[i], ph.name)
+                break
+            t0 += float(np.real(T[i]))
+    if failure is not None or not np.isfinite(cost):
+        cost = np.inf  # a state that blew up is never a finite J, whatever L sees
+    elif np.dtype(dtype).kind != "c":
+        cost = float(cost)
+    ev = Evaluation(cost=cost, states=states, running=out[:P].copy(),
+                    point=out[P:2 * P].copy(),
+                    residuals=[res[res_offs[i]:res_offs[i + 1]].copy() for i in range(P)],
+                    failure=failure)
+    if node_cost is not None:
+        ev.extra["node_cost"] = node_cost
+    if gradient and np.isfinite(cost):
+        ev.grad_u = [gU[offs[i]:offs[i + 1]].copy() for i in range(P)]
+        ev.grad_T = out[2 * P:].copy()
+    return ev
+
+
 def duration_gradient(hbar: np.ndarray, sbar: np.ndarray, ebar: np.ndarray,
                       steps: np.ndarray, time_weight: float) -> np.ndarray:
     """dJ/dT_i from the adjoints of each phase's step, start time and end time.

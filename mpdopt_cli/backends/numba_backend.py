@@ -28,8 +28,7 @@ import numpy as np
 from ..cache import import_source
 from ..symbolic.codegen import source_hash
 from ..symbolic.compile import adjoint_source
-from .base import (Backend, Evaluation, failure_point, node_seeds, node_time_adjoints,
-                   node_time_grid)
+from .base import Backend, node_seeds, node_time_adjoints, node_time_grid, packed_evaluation
 
 _KERNELS = '''
 @njit(cache=True, error_model="numpy", inner=True)
@@ -489,31 +488,8 @@ class NumbaBackend(Backend):
             else:
                 cost, node_cost = self._phase_sweeps(U, p, T, gradient, node_terms,
                                                      self._buffers_for(dtype))
-        offs = self._offs
-        states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]
-        failure = None
-        if not np.isfinite(X[:offs[-1] + P]).all():
-            t0 = float(self.t0)
-            for i, ph in enumerate(model.phases):
-                if not np.isfinite(states[i]).all():
-                    failure = failure_point(states[i].real, t0,
-                                            float(np.real(T[i])) / self.steps[i], ph.name)
-                    break
-                t0 += float(np.real(T[i]))
-        if failure is not None or not np.isfinite(cost):
-            cost = np.inf  # a state that blew up is never a finite J, whatever L sees
-        elif dtype.kind != "c":
-            cost = float(cost)
-        ev = Evaluation(cost=cost, states=states, running=out[:P].copy(),
-                        point=out[P:2 * P].copy(),
-                        residuals=[res[self._res[i]:self._res[i + 1]].copy() for i in range(P)],
-                        failure=failure)
-        if node_cost is not None:
-            ev.extra["node_cost"] = node_cost
-        if gradient and np.isfinite(cost):
-            ev.grad_u = [gU[offs[i]:offs[i + 1]].copy() for i in range(P)]
-            ev.grad_T = out[2 * P:].copy()
-        return ev
+        return packed_evaluation(model, X, self._offs, self._res, self.steps, float(self.t0), T, cost,
+                                 node_cost, out, res, gU, gradient, dtype)
 
     def _phase_sweeps(self, U, p, T, gradient, hook, buffers):
         """The fused sweep's work phase by phase, with the node hook between the halves.

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..symbolic.tape import model_program
 from . import tape_vm
-from .base import Backend, Evaluation, failure_point, node_seeds, node_time_adjoints, node_time_grid
+from .base import Backend, node_seeds, node_time_adjoints, node_time_grid, packed_evaluation
 
 
 class TapeBackend(Backend):
@@ -120,7 +120,6 @@ class TapeBackend(Backend):
         if p is not None:
             dtype = np.result_type(dtype, p)
         U, T, p = self._flat_inputs(controls, durations, p, dtype)
-        P, offs = len(model.phases), self._offs
         with np.errstate(all="ignore"):
             if node_terms is None:
                 cost, buffers = self._sweep(U, p, T, dtype, gradient)
@@ -128,30 +127,8 @@ class TapeBackend(Backend):
             else:
                 cost, node_cost, buffers = self._seeded(U, p, T, dtype, gradient, node_terms)
         X, S, K, Ls, res, RO, gU, out = buffers
-        states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]
-        failure = None
-        if not np.isfinite(X[:offs[-1] + P]).all():
-            t0 = float(self.t0)
-            for i, ph in enumerate(model.phases):
-                if not np.isfinite(states[i]).all():
-                    failure = failure_point(states[i].real, t0,
-                                            float(np.real(T[i])) / self.steps[i], ph.name)
-                    break
-                t0 += float(np.real(T[i]))
-        if failure is not None or not np.isfinite(cost):
-            cost = np.inf  # a state that blew up is never a finite J, whatever L sees
-        elif np.dtype(dtype).kind != "c":
-            cost = float(cost)
-        ev = Evaluation(cost=cost, states=states, running=out[:P].copy(),
-                        point=out[P:2 * P].copy(),
-                        residuals=[res[self._res[i]:self._res[i + 1]].copy() for i in range(P)],
-                        failure=failure)
-        if node_cost is not None:
-            ev.extra["node_cost"] = node_cost
-        if gradient and np.isfinite(cost):
-            ev.grad_u = [gU[offs[i]:offs[i + 1]].copy() for i in range(P)]
-            ev.grad_T = out[2 * P:].copy()
-        return ev
+        return packed_evaluation(model, X, self._offs, self._res, self.steps, float(self.t0), T, cost,
+                                 node_cost, out, res, gU, gradient, dtype)
 
     def _seeded(self, U, p, T, dtype, gradient, hook):
         """Forward, the node hook on its states, then the adjoint with the hook's seeds.
