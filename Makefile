@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# one test process per core (tests/conftest.py says what runs together)
+TEST_WORKERS ?= 2
 
 .PHONY: install demo test bench schema clean
 
@@ -18,7 +20,7 @@ demo: $(STAMP)
 	$(BIN)/mpdopt solve problems/cartpole-swingup.toml --out results/demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 bench: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'

@@ -2,6 +2,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).parent))
 # Keep generated code of the test runs out of the user's cache folder.
 os.environ.setdefault("MPDOPT_CACHE_DIR", str(Path(__file__).resolve().parent.parent
@@ -16,17 +18,41 @@ _LAST = ("test_example_solves_and_reintegrates", "test_row_is_what_the_example_g
 def pytest_collection_modifyitems(session, config, items):
     items[:] = ([item for item in items if getattr(item, "originalname", None) not in _LAST]
                 + [item for item in items if getattr(item, "originalname", None) in _LAST])
+    if config.pluginmanager.hasplugin("xdist"):
+        _group_for_workers(items)
+
+
+def _group_for_workers(items) -> None:
+    """Which tests share a worker under ``pytest -n N --dist loadgroup``.
+
+    A test module is one unit, so its module-scoped fixtures (a compiled
+    model) are built once. An example's end-to-end solve and the tests that
+    read its results folder (:data:`_LAST`) are one unit per example: they
+    run on one worker, the solve first, and the examples spread over the
+    workers.
+    """
+    for item in items:
+        if getattr(item, "originalname", None) in _LAST:
+            name = "example-" + Path(item.callspec.params["path"]).stem
+        else:
+            name = item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(name))
 
 
 def pytest_collection_finish(session):
     """Start the example solves of tests/e2e/test_examples.py beside the session.
 
-    The session runs its tests on one core; the end-to-end solves of the
-    examples (subprocesses, each compiling its own kernels) run on the other
-    meanwhile, one at a time, and each example's test, at the end of the
-    session, checks the run it made.
+    A session in one process runs its tests on one core; the end-to-end
+    solves of the examples (subprocesses, each compiling its own kernels)
+    run on the other meanwhile, one at a time, and each example's test, at
+    the end of the session, checks the run it made. Under pytest-xdist
+    (``make test``) the workers already use every core, and each example's
+    test solves it.
     """
     if session.config.option.collectonly or not session.items:
+        return
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # the workers use the cores: each example's test solves it itself
         return
     for module in {item.module for item in session.items if hasattr(item, "module")}:
         start = getattr(module, "start_in_background", None)
