@@ -228,11 +228,15 @@ class Stagewise:
                  t0: float = 0.0, steps=None) -> None:
         self.model = model
         self.nth = len(model.phases) if durations else 0
-        self.module = load_module(model, sweep_module, self.nth)
         self.time_weight = float(model.symbolic.time_weight)
-        self._riccati = sized_riccati(model.n + self.nth, model.m)
+        self._load(sweep_module)
         self._start(x0, t0, steps)
         self._warm()
+
+    def _load(self, sweep_module) -> None:
+        """The kernels: the model's generated module and the Riccati recursion of its size."""
+        self.module = load_module(self.model, sweep_module, self.nth)
+        self._riccati = sized_riccati(self.model.n + self.nth, self.model.m)
 
     def _start(self, x0, t0, steps) -> None:
         """Set the start state, start time and step counts; size the buffers."""

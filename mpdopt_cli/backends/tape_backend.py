@@ -21,9 +21,11 @@ import time
 import numba  # noqa: F401  (import error → backend unavailable)
 import numpy as np
 
-from ..symbolic.tape import model_program
+from ..symbolic.tape import model_program, stage_program
 from . import tape_vm
 from .base import Backend, node_seeds, node_time_adjoints, node_time_grid, packed_evaluation
+from .numba_stagewise import Stagewise
+from .riccati import riccati
 
 
 class TapeBackend(Backend):
@@ -53,6 +55,10 @@ class TapeBackend(Backend):
         self._time_weight = float(model.symbolic.time_weight)
         self._resized()
         self.compile_time = time.perf_counter() - start
+
+    def stagewise(self, durations: bool = False, *, x0=None, t0: float = 0.0, steps=None):
+        """The ddp method's stage kernels on the tape (:class:`TapeStagewise`)."""
+        return TapeStagewise(self.model, None, durations, x0=x0, t0=t0, steps=steps)
 
     def _resized(self) -> None:
         self._offs = np.concatenate([[0], np.cumsum(self.steps)]).astype(np.int64)
@@ -167,3 +173,48 @@ class TapeBackend(Backend):
         for i in range(P):
             gU[offs[i]:offs[i + 1]] += du[i]
         return J, terms.cost, buffers
+
+
+class TapeStagewise(Stagewise):
+    """:class:`~.numba_stagewise.Stagewise` with its kernels interpreted: nothing compiled per model.
+
+    The stage data and the rollout run :mod:`.tape_vm`'s generic kernels on
+    the model's :func:`~mpdopt_cli.symbolic.tape.stage_program`, the
+    recursion is the generic :func:`.riccati.riccati` (compiled once per
+    installation, sizes at run time): A, B, ∇²H, dJ/dU, the gains and the
+    rollout's J are those of the compiled kernels bit for bit, so ddp takes
+    the same iterations on either.
+    """
+
+    def _load(self, sweep_module) -> None:
+        model = self.model
+        stage = stage_program(model)
+        prog = stage.program
+        self.program = stage
+        self._args = (prog.code, prog.table, prog.consts, int(prog.n_reg), prog.has_reset,
+                      prog.lay)
+        self._act = (stage.act, stage.nact)
+        self._riccati = riccati
+        self.module = None
+
+    def _start(self, x0, t0, steps) -> None:
+        super()._start(x0, t0, steps)
+        na = self.model.n + self.nth
+        # the kernel's arrays before a reset, of its rank where no phase has one
+        self._pre = ((self.Apre, self.Bpre) if self.Apre is not None
+                     else (np.zeros((1, na, na)), np.zeros((1, na, self.model.m))))
+        self._roffs = np.concatenate([[0], np.cumsum([ph.n_residual for ph in self.model.phases])]
+                                     ).astype(np.int64)
+
+    def data(self, U, X, T, p, seed=None):
+        seed = np.zeros(X.shape) if seed is None else np.ascontiguousarray(seed, float)
+        tape_vm.stage_data(*self._args, *self._act, X, U, p, np.ascontiguousarray(T, float),
+                           self.offs, self.A, self.B, self.H, self.gu, self.gx, self.t0, seed,
+                           self.nth, *self._pre)
+        return self.gu
+
+    def rollout(self, U, X, alpha, T, p, lo, hi, U_new, X_new, dT=None) -> float:
+        dT = np.zeros(len(T)) if dT is None else np.ascontiguousarray(dT, float)
+        return tape_vm.rollout(*self._args, self.x0, self.t0, U, X, self.kff, self.Kfb,
+                               float(alpha), p, np.ascontiguousarray(T, float), dT, self.offs, lo,
+                               hi, self.time_weight, U_new, X_new, self.res, self._roffs)

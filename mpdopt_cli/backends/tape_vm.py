@@ -311,3 +311,503 @@ def backward(code, table, consts, n_reg, has_reset, lay, U, p, T, ts, offs, tw, 
                 lam[j] = lam_new[j]
         after += sbar + eb
     return lam
+
+
+# ---------------------------------------------------------------------------
+# The stage kernels of the ddp method over a stagewise program
+# (symbolic.tape.stage_program): the templates of .stage_kernels and the
+# horizon loops of .numba_stagewise with every call of a generated function
+# replaced by its tape, and the sizes (n, m, nth) run-time values.  The
+# arithmetic is theirs, operation for operation (no reassociation without
+# fastmath), so the stage data and the rollout are those of the specialised
+# kernels bit for bit (tests/backends/test_tape_ddp.py).
+
+#: Index of each function in a stagewise program's table (symbolic.tape.STAGE_KINDS).
+S_RHS, S_JAC, S_POINT, S_POINT_GRAD, S_HESS, S_POINT_HESS, S_RESET, S_RESET_HESS = range(8)
+
+
+@njit(cache=True, error_model="numpy")
+def congruence(Hs, act, na, D, HD, out, nv):
+    """The upper triangle of out (nv, nv) += D_aᵀ Hs D_a (``_congruence_*``'s arithmetic).
+
+    Hs: the Hessian on its active block, flat (na * na, row-major, as the
+    tape stores it); act: the block's rows of D (nq, nv); HD (>= na, nv)
+    work space; zero entries skipped.
+    """
+    for a in range(na):
+        for b in range(nv):
+            HD[a, b] = 0.0
+        for r in range(na):
+            hv = Hs[a * na + r]
+            if hv != 0.0:
+                row = act[r]
+                for b in range(nv):
+                    HD[a, b] += hv * D[row, b]
+    for r in range(na):
+        row = act[r]
+        for a in range(nv):
+            dv = D[row, a]
+            if dv != 0.0:
+                for b in range(a, nv):
+                    out[a, b] += dv * HD[r, b]
+
+
+@njit(cache=True, error_model="numpy")
+def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A, B, H, gu, gx,
+               ip, seed, nth):
+    """``stage_real_{i}`` of :data:`.stage_kernels.REAL` for phase ``ip`` on the tape.
+
+    ``reg``: the registers, constants written; ``act``, ``nact``: the
+    program's active blocks.  See the template for the equations.
+    """
+    N = U.shape[0]
+    n = X.shape[1]
+    m = U.shape[1]
+    na = n + nth
+    nv = na + m
+    nq = n + m + 1
+    npar = p.shape[0]
+    t0 = ts
+    for j in range(ip):
+        t0 += T[j]
+    h = T[ip] / N
+    te = t0 + T[ip]
+    u = np.empty(m)
+    Xs = np.empty((2, n))
+    S = np.empty((4, n))
+    Kc = np.empty((4, n))
+    Ls = np.empty(4)
+    lamc = np.empty(n)
+    fo = np.empty(n + 1)
+    nj = n * n + n * m + 2 * n + m + 1
+    jo = np.empty(nj)
+    po = np.empty(n + m + 1)
+    fx = np.empty((4, n, n))
+    fu = np.empty((4, n, m))
+    ft = np.empty((4, n))
+    Lx = np.empty((4, n))
+    Lu = np.empty((4, m))
+    Lt = np.empty(4)
+    kbar = np.empty((4, n))
+    Xb = np.empty((4, n))
+    gk = np.empty(m)
+    dK = np.empty((4, n, nv))
+    Ds = np.zeros((4, nq, nv))
+    DF = np.zeros((nq, nv))
+    for r in range(m):
+        DF[n + r, na + r] = 1.0
+        for s in range(4):
+            Ds[s, n + r, na + r] = 1.0
+    if nth > 0:  # the end time t0 + T_i
+        for j in range(ip + 1):
+            DF[n + m, n + j] = 1.0
+    tv = np.empty(nv)
+    pw = np.empty(npar + n + 1)
+    for j in range(npar):
+        pw[j] = p[j]
+    na_h = nact[ip, 0]
+    na_p = nact[ip, 1]
+    Hs = np.empty(max(na_h * na_h, na_p * na_p, 1))
+    HD = np.empty((nq, nv))
+    Hk = np.empty((nv, nv))
+    for k in range(N - 1, -1, -1):
+        for r in range(m):
+            u[r] = U[k, r]
+        tk = t0 + k * h
+        # forward_{i} over this one step (its start time t0 + 0 h)
+        for j in range(n):
+            Xs[0, j] = X[k, j]
+        t = tk + 0 * h
+        for s in range(4):
+            if s == 0:
+                for j in range(n):
+                    S[0, j] = Xs[0, j]
+            else:
+                a = 1.0 if s == 3 else 0.5
+                for j in range(n):
+                    S[s, j] = Xs[0, j] + a * h * Kc[s - 1, j]
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            run(code, table[ip, S_RHS, 0], table[ip, S_RHS, 1], consts, S[s], u, p, t + c * h,
+                reg, fo, 0.0, lay)
+            for j in range(n):
+                Kc[s, j] = fo[j]
+            Ls[s] = fo[n]
+        for j in range(n):
+            Xs[1, j] = Xs[0, j] + h / 6.0 * (Kc[0, j] + 2.0 * Kc[1, j]
+                                             + 2.0 * Kc[2, j] + Kc[3, j])
+        for s in range(4):
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            D = Ds[s]
+            for j in range(n):  # dz_s = dx + c (h dk_(s-1) + k_(s-1) dh)
+                for b in range(nv):
+                    D[j, b] = 1.0 if b == j else 0.0
+                    if s > 0:
+                        D[j, b] += c * h * dK[s - 1, j, b]
+                if s > 0 and nth > 0:
+                    D[j, n + ip] += c * Kc[s - 1, j] / N
+            if nth > 0:  # t_s = t0 + (k + c) h
+                for j in range(ip):
+                    D[n + m, n + j] = 1.0
+                D[n + m, n + ip] = (k + c) / N
+            run(code, table[ip, S_JAC, 0], table[ip, S_JAC, 1], consts, S[s], u, p,
+                tk + c * h, reg, jo, 0.0, lay)
+            o = 0
+            for j in range(n):
+                for r in range(n):
+                    fx[s, j, r] = jo[o]
+                    o += 1
+            for j in range(n):
+                for r in range(m):
+                    fu[s, j, r] = jo[o]
+                    o += 1
+            for j in range(n):
+                ft[s, j] = jo[o + j]
+                Lx[s, j] = jo[o + n + j]
+            for r in range(m):
+                Lu[s, r] = jo[o + 2 * n + r]
+            Lt[s] = jo[nj - 1]
+            for j in range(n):
+                for b in range(nv):
+                    acc = ft[s, j] * D[n + m, b]
+                    for r in range(n):
+                        acc += fx[s, j, r] * D[r, b]
+                    if b >= na:
+                        acc += fu[s, j, b - na]
+                    dK[s, j, b] = acc
+        # dF = [I 0 0] + h/6 Σ w_s dk_s + (1/6) Σ w_s k_s dh: the step's A and B
+        for j in range(n):
+            for b in range(nv):
+                v = (1.0 if b == j else 0.0) + h / 6.0 * (
+                    dK[0, j, b] + 2.0 * dK[1, j, b] + 2.0 * dK[2, j, b] + dK[3, j, b])
+                if nth > 0 and b == n + ip:
+                    v += (Kc[0, j] + 2.0 * Kc[1, j] + 2.0 * Kc[2, j]
+                          + Kc[3, j]) / (6.0 * N)
+                DF[j, b] = v
+                if b < na:
+                    A[k, j, b] = v
+                else:
+                    B[k, j, b - na] = v
+        for j in range(n):
+            lamc[j] = lam[j] + seed[k + 1, j]
+        for r in range(m):
+            gk[r] = 0.0
+        eb = 0.0
+        if k == N - 1:
+            run(code, table[ip, S_POINT_GRAD, 0], table[ip, S_POINT_GRAD, 1], consts, Xs[1], u,
+                p, te, reg, po, 0.0, lay)
+            eb = po[n + m]
+            for j in range(n):
+                lamc[j] += po[j]
+            for r in range(m):
+                gk[r] = po[n + r]
+        # the adjoint of the step (backward_{i}); lamc is λ' = ∂/∂F
+        hbar = 0.0
+        sbar = 0.0
+        for s in range(4):
+            w = 1.0 if (s == 0 or s == 3) else 2.0
+            acc = Ls[s]
+            for j in range(n):
+                acc += Kc[s, j] * lamc[j]
+                kbar[s, j] = w / 6.0 * h * lamc[j]
+            hbar += w / 6.0 * acc
+        for j in range(n):
+            lam[j] = lamc[j]
+        for s in range(3, -1, -1):
+            w = 1.0 if (s == 0 or s == 3) else 2.0
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            lb = w / 6.0 * h
+            tb = Lt[s] * lb
+            for j in range(n):
+                tb += ft[s, j] * kbar[s, j]
+                acc = Lx[s, j] * lb
+                for r in range(n):
+                    acc += fx[s, r, j] * kbar[s, r]
+                Xb[s, j] = acc
+            for c2 in range(m):
+                acc = Lu[s, c2] * lb
+                for r in range(n):
+                    acc += fu[s, r, c2] * kbar[s, r]
+                gk[c2] += acc
+            sbar += tb
+            hbar += c * tb
+            for j in range(n):
+                lam[j] += Xb[s, j]
+            if s > 0:
+                a = 1.0 if s == 3 else 0.5
+                for j in range(n):
+                    kbar[s - 1, j] += a * h * Xb[s, j]
+                    hbar += a * Kc[s - 1, j] * Xb[s, j]
+        # ∂H_k/∂T_j through h (j = i), the step's start (j < i) and the end time
+        for j in range(nth):
+            g = 0.0
+            if j == ip:
+                g += (hbar + k * sbar) / N
+            elif j < ip:
+                g += sbar
+            if j <= ip:
+                g += eb
+            gx[k, n + j] = g
+        for a in range(nv):
+            for b in range(nv):
+                Hk[a, b] = 0.0
+        for s in range(4):
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            w = 1.0 if (s == 0 or s == 3) else 2.0
+            for j in range(n):
+                pw[npar + j] = kbar[s, j]
+            pw[npar + n] = w / 6.0 * h
+            if na_h > 0:
+                run(code, table[ip, S_HESS, 0], table[ip, S_HESS, 1], consts, S[s], u, pw,
+                    tk + c * h, reg, Hs[:na_h * na_h], 0.0, lay)
+                congruence(Hs, act[ip, 0], na_h, Ds[s], HD, Hk, nv)
+        if k == N - 1 and na_p > 0:
+            run(code, table[ip, S_POINT_HESS, 0], table[ip, S_POINT_HESS, 1], consts, Xs[1], u,
+                p, te, reg, Hs[:na_p * na_p], 0.0, lay)
+            congruence(Hs, act[ip, 1], na_p, DF, HD, Hk, nv)
+        if nth > 0:
+            # the products with h: tv = Σ_s>0 c_s z̄_sᵀdk_(s-1) + Σ_s w_s/6 (λ'ᵀdk_s + dL_s)
+            for b in range(nv):
+                acc = 0.0
+                for s in range(4):
+                    c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+                    w = 1.0 if (s == 0 or s == 3) else 2.0
+                    dl = Lt[s] * Ds[s, n + m, b]
+                    if b >= na:
+                        dl += Lu[s, b - na]
+                    for j in range(n):
+                        dl += Lx[s, j] * Ds[s, j, b] + lamc[j] * dK[s, j, b]
+                        if s > 0:
+                            acc += c * Xb[s, j] * dK[s - 1, j, b]
+                    acc += w / 6.0 * dl
+                tv[b] = acc / N
+            ci = n + ip
+            for b in range(nv):
+                if b >= ci:
+                    Hk[ci, b] += tv[b]
+                if b <= ci:
+                    Hk[b, ci] += tv[b]
+        for a in range(nv):
+            for b in range(a, nv):
+                H[k, a, b] = Hk[a, b]
+                H[k, b, a] = Hk[a, b]
+        for r in range(m):
+            gu[k, r] = gk[r]
+    for j in range(n):  # the start node's seed (the previous phase's end: the same state)
+        lam[j] += seed[0, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _reset_out(code, table, consts, lay, reg, i, xm, u, p, tsw, ro, R, Rx, Rt):
+    """R, R_x, R_t of phase i's reset at (x⁻, t_s) (``reset_{i}``), via its tape into ro."""
+    n = R.shape[0]
+    run(code, table[i, S_RESET, 0], table[i, S_RESET, 1], consts, xm, u, p, tsw, reg, ro, 0.0,
+        lay)
+    for j in range(n):
+        R[j] = ro[j]
+        Rt[j] = ro[n + n * n + j]
+        for r in range(n):
+            Rx[j, r] = ro[n + j * n + r]
+
+
+@njit(cache=True, error_model="numpy")
+def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k, A, B, H, gx,
+                  Rx, Rt, lamp, Apre, Bpre, nth):
+    """``reset_compose_{i}`` of :data:`.stage_kernels.RESET` on the tape (phase i's reset)."""
+    n = Rx.shape[0]
+    m = B.shape[2]
+    na = n + nth
+    nv = na + m
+    nq = n + m + 1
+    npar = p.shape[0]
+    ip = i - 1
+    for j in range(na):
+        for b in range(na):
+            Apre[j, b] = A[k, j, b]
+        for b in range(m):
+            Bpre[j, b] = B[k, j, b]
+    for j in range(n):
+        for b in range(na):
+            acc = 0.0
+            for r in range(n):
+                acc += Rx[j, r] * Apre[r, b]
+            A[k, j, b] = acc
+        for b in range(m):
+            acc = 0.0
+            for r in range(n):
+                acc += Rx[j, r] * Bpre[r, b]
+            B[k, j, b] = acc
+    if nth > 0:
+        g = 0.0
+        for j in range(n):
+            g += Rt[j] * lamp[j]
+        for jt in range(ip + 1):
+            for j in range(n):
+                A[k, j, n + jt] += Rt[j]
+            gx[k, n + jt] += g
+    na_r = nact[i, 2]
+    if na_r > 0:
+        pw = np.empty(npar + n)
+        for j in range(npar):
+            pw[j] = p[j]
+        for j in range(n):
+            pw[npar + j] = lamp[j]
+        Hs = np.empty(na_r * na_r)
+        run(code, table[i, S_RESET_HESS, 0], table[i, S_RESET_HESS, 1], consts, xm, u, pw, tsw,
+            reg, Hs, 0.0, lay)
+        D = np.zeros((nq, nv))
+        for j in range(n):
+            for b in range(na):
+                D[j, b] = Apre[j, b]
+            for b in range(m):
+                D[j, na + b] = Bpre[j, b]
+        for r in range(m):
+            D[n + r, na + r] = 1.0
+        if nth > 0:
+            for jt in range(ip + 1):
+                D[n + m, n + jt] = 1.0
+        HD = np.empty((nq, nv))
+        Hk = np.zeros((nv, nv))
+        congruence(Hs, act[i, 2], na_r, D, HD, Hk, nv)
+        for a in range(nv):
+            H[k, a, a] += Hk[a, a]
+            for b in range(a + 1, nv):
+                H[k, a, b] += Hk[a, b]
+                H[k, b, a] += Hk[a, b]
+
+
+@njit(cache=True, error_model="numpy")
+def stage_data(code, table, consts, n_reg, has_reset, lay, act, nact, X, U, p, T, offs, A, B, H,
+               gu, gx, ts, seed, nth, Apre, Bpre):
+    """``stage_data_real_seeded`` of :mod:`.numba_stagewise` on the tape: every phase backwards.
+
+    ``Apre``, ``Bpre`` (P, na, na) and (P, na, m): the steps before a
+    reset (any arrays of that rank where no phase has one).  Returns λ at
+    the start.
+    """
+    P = T.shape[0]
+    n = X.shape[1]
+    reg = np.empty(n_reg)
+    for j in range(consts.shape[0]):
+        reg[j] = consts[j]
+    lam = np.zeros(n)
+    R = np.empty(n)
+    Rx = np.empty((n, n))
+    Rt = np.empty(n)
+    lamp = np.empty(n)
+    ro = np.empty(2 * n + n * n)
+    for i in range(P - 1, -1, -1):
+        a, b = offs[i], offs[i + 1]
+        stage_real(code, table, consts, lay, act, nact, reg, X[a + i:b + i + 1], U[a:b], p, T,
+                   ts, lam, A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], i,
+                   seed[a + i:b + i + 1], nth)
+        if i + 1 < P and has_reset[i + 1]:  # phase i's last step maps through the reset
+            tsw = ts
+            for j in range(i + 1):
+                tsw += T[j]
+            _reset_out(code, table, consts, lay, reg, i + 1, X[b + i], U[b], p, tsw, ro, R,
+                       Rx, Rt)
+            reset_compose(code, table, consts, lay, act, nact, reg, i + 1, X[b + i], U[b], p,
+                          tsw, b - 1, A, B, H, gx, Rx, Rt, lamp, Apre[i], Bpre[i], nth)
+        if i > 0 and has_reset[i]:  # reset_adjoint_{i}: λ⁺ kept, λ ← R_xᵀλ⁺
+            tsw = ts
+            for j in range(i):
+                tsw += T[j]
+            _reset_out(code, table, consts, lay, reg, i, X[a + i - 1], U[a], p, tsw, ro, R, Rx,
+                       Rt)
+            for j in range(n):
+                lamp[j] = lam[j]
+            for j in range(n):
+                acc = 0.0
+                for r in range(n):
+                    acc += Rx[r, j] * lamp[r]
+                lam[j] = acc
+    return lam
+
+
+@njit(cache=True, error_model="numpy")
+def rollout(code, table, consts, n_reg, has_reset, lay, x0, ts, Ub, Xb, kff, Kfb, alpha, p, T,
+            dT, offs, lo, hi, tw, Un, X, res, roffs):
+    """``rollout`` of :mod:`.numba_stagewise` on the tape: J of the feedback rollout."""
+    P = T.shape[0]
+    n = X.shape[1]
+    m = Ub.shape[1]
+    reg = np.empty(n_reg)
+    for j in range(consts.shape[0]):
+        reg[j] = consts[j]
+    ub = np.empty(m)
+    xs = np.empty(n)
+    ks = np.empty((4, n))
+    fo = np.empty(n + 1)
+    R = np.empty(n)
+    Rx = np.empty((n, n))
+    Rt = np.empty(n)
+    ro = np.empty(2 * n + n * n)
+    prev = np.empty(n)
+    J = 0.0
+    t0 = ts
+    for i in range(P):
+        a, b = offs[i], offs[i + 1]
+        for j in range(n):
+            prev[j] = x0[j] if i == 0 else X[a + i - 1, j]
+        if i > 0 and has_reset[i]:  # x⁺ = R(x⁻, t_s), as the sweep starts the phase
+            _reset_out(code, table, consts, lay, reg, i, X[a + i - 1], Ub[a], p, t0, ro, R, Rx,
+                       Rt)
+            for j in range(n):
+                prev[j] = R[j]
+        h = T[i] / (b - a)
+        for j in range(n):
+            X[a + i, j] = prev[j]
+        q = 0.0
+        for k in range(b - a):
+            node = a + i + k
+            for r in range(m):
+                du = alpha * kff[a + k, r]
+                for j in range(Kfb.shape[2] - n):
+                    du += Kfb[a + k, r, n + j] * dT[j]
+                for j in range(n):
+                    du += Kfb[a + k, r, j] * (X[node, j] - Xb[node, j])
+                u = min(max(Ub[a + k, r] + du, lo[r]), hi[r])
+                Un[a + k, r] = u
+                ub[r] = u
+            t = t0 + k * h
+            # numba_backend.rk4_step's arithmetic
+            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, X[node], ub, p, t, reg,
+                fo, 0.0, lay)
+            for j in range(n):
+                ks[0, j] = fo[j]
+            l0 = fo[n]
+            for j in range(n):
+                xs[j] = X[node, j] + 0.5 * h * ks[0, j]
+            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + 0.5 * h,
+                reg, fo, 0.0, lay)
+            for j in range(n):
+                ks[1, j] = fo[j]
+            l1 = fo[n]
+            for j in range(n):
+                xs[j] = X[node, j] + 0.5 * h * ks[1, j]
+            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + 0.5 * h,
+                reg, fo, 0.0, lay)
+            for j in range(n):
+                ks[2, j] = fo[j]
+            l2 = fo[n]
+            for j in range(n):
+                xs[j] = X[node, j] + 1.0 * h * ks[2, j]
+            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + 1.0 * h,
+                reg, fo, 0.0, lay)
+            for j in range(n):
+                ks[3, j] = fo[j]
+            l3 = fo[n]
+            for j in range(n):
+                X[node + 1, j] = X[node, j] + h / 6.0 * (ks[0, j] + 2.0 * ks[1, j]
+                                                         + 2.0 * ks[2, j] + ks[3, j])
+            q += h / 6.0 * (l0 + 2.0 * l1 + 2.0 * l2 + l3)
+        te = t0 + T[i]
+        nr = roffs[i + 1] - roffs[i]
+        po = np.empty(1 + nr)
+        run(code, table[i, S_POINT, 0], table[i, S_POINT, 1], consts, X[b + i], Un[b - 1], p, te,
+            reg, po, 0.0, lay)
+        for j in range(nr):
+            res[roffs[i] + j] = po[1 + j]
+        J += q + po[0] + tw * T[i]
+        t0 = te
+    return J

@@ -204,7 +204,12 @@ def stagewise_for(layout):
         base = None if shared is None else shared.get(key)
         x0 = getattr(backend, "x0", None)
         t0 = float(getattr(backend, "t0", 0.0))
-        if base is None:
+        own = getattr(backend, "stagewise", None)  # the tape backend's interpreted kernels
+        if base is None and own is not None:
+            kernels = own(bool(layout.free), x0=x0, t0=t0, steps=layout.steps)
+            if shared is not None:
+                shared[key] = kernels
+        elif base is None:
             from ..backends.numba_backend import load_module as load_sweep
             from ..backends.numba_stagewise import Stagewise
 

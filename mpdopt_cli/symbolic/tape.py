@@ -522,25 +522,27 @@ class Program:
                 "has_reset": self.has_reset.astype(int).tolist(), "lay": self.lay.tolist()}
 
     @classmethod
-    def from_json(cls, data: dict) -> "Program":
+    def from_json(cls, data: dict, kinds: tuple[str, ...] = KINDS) -> "Program":
         has = np.array(data["has_reset"], bool)
         return cls(code=np.array(data["code"], np.int32).reshape(-1, 4),
                    consts=np.array(data["consts"], float),
-                   table=np.array(data["table"], np.int64).reshape(len(has), len(KINDS), 2),
+                   table=np.array(data["table"], np.int64).reshape(len(has), len(kinds), 2),
                    n_reg=int(data["n_reg"]), has_reset=has,
                    lay=np.array(data["lay"], np.int64).reshape(4))
 
 
-def assemble(phases: list[dict[str, Tape]], n: int, m: int, n_p: int) -> Program:
+def assemble(phases: list[dict[str, Tape]], n: int, m: int, n_p: int,
+             kinds: tuple[str, ...] = KINDS) -> Program:
     """Every phase's tapes in one program, loads resolved (:func:`resolve`).
 
     ``n_p``: the longest parameter vector of any tape (p and the vjp's
-    weights).
+    weights); ``kinds``: the columns of the table (:data:`KINDS` or
+    :data:`STAGE_KINDS`).
     """
     slots = [(i, j, tapes[kind]) for i, tapes in enumerate(phases)
-             for j, kind in enumerate(KINDS) if kind in tapes]
+             for j, kind in enumerate(kinds) if kind in tapes]
     codes, consts, n_reg, lay = resolve([t for _, _, t in slots], n, m, n_p)
-    table = np.zeros((len(phases), len(KINDS), 2), np.int64)
+    table = np.zeros((len(phases), len(kinds), 2), np.int64)
     start = 0
     for (i, j, _), c in zip(slots, codes):
         table[i, j] = (start, start + len(c))
@@ -595,4 +597,105 @@ def model_program(compiled) -> Program:
                       for k in kinds})
     program = assemble(tapes, n, m, len(model.p) + n + 1)
     write_json(name, program.to_json())
+    return program
+
+
+# ---------------------------------------------------------------------------
+# The functions of the ddp method's stage kernels, as tapes.
+
+#: Functions per phase of a stagewise program, in the order of its table:
+#: ``rhs``, ``point``, ``point_grad``, ``reset`` as in :data:`KINDS`; ``jac``
+#: (f_x (n, n), f_u (n, m), f_t (n), L_x (n), L_u (m), L_t); the second
+#: derivatives ``hess`` (of wᵀf + c L, (w, c) after p), ``point_hess`` and
+#: ``reset_hess`` (of wᵀR, w after p), each on its active block of
+#: q = (x, u, t), row-major (:func:`~mpdopt_cli.symbolic.compile.second_order_source`).
+STAGE_KINDS = ("rhs", "jac", "point", "point_grad", "hess", "point_hess", "reset", "reset_hess")
+#: The Hessian kinds of :data:`STAGE_KINDS`, in the order of :class:`StageProgram`'s ``act``.
+HESSIANS = ("hess", "point_hess", "reset_hess")
+
+
+@dataclass
+class StageProgram:
+    """The tapes of the stage kernels of every phase, with the Hessians' blocks.
+
+    Attributes
+    ----------
+    program : Program
+        Its table's columns are :data:`STAGE_KINDS`.
+    act : ndarray, shape (P, 3, n + m + 1), int64
+        Per phase and Hessian (:data:`HESSIANS`), the indices into
+        q = (x, u, t) of its active block (the first ``nact`` entries).
+    nact : ndarray, shape (P, 3), int64
+    """
+
+    program: Program
+    act: np.ndarray
+    nact: np.ndarray
+
+
+def _stage_outputs(kind: str, n: int, m: int, r: int, na: int) -> list[tuple[str, tuple]]:
+    if kind == "jac":
+        return [("f_x", (n, n)), ("f_u", (n, m)), ("f_t", (n,)), ("L_x", (n,)), ("L_u", (m,)),
+                ("L_t", ())]
+    if kind in HESSIANS:
+        return [("H", (na, na))]
+    return _outputs(kind, n, m, r)
+
+
+def stage_program(compiled) -> StageProgram:
+    """The stage kernels' functions of a compiled model as tapes, cached under its key.
+
+    Lowered, like :func:`model_program`, from the numba dialect that
+    :mod:`~mpdopt_cli.backends.numba_stagewise` compiles (the model's
+    functions and :func:`~mpdopt_cli.symbolic.compile.second_order_source`),
+    so the interpreted stage kernels round as the specialised ones do.
+
+    Raises
+    ------
+    TapeError
+        For a function the tape cannot represent.
+    """
+    from .compile import second_order_source
+
+    digest = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
+    name = f"tape_stage_{compiled.key}_{digest}.json"
+    model = compiled.symbolic
+    n, m, P = model.n, model.m, len(model.phases)
+    cached = read_json(name)
+    if cached is not None:
+        try:
+            return StageProgram(Program.from_json(cached["program"], STAGE_KINDS),
+                                np.array(cached["act"], np.int64).reshape(P, 3, n + m + 1),
+                                np.array(cached["nact"], np.int64).reshape(P, 3))
+        except (KeyError, TypeError, ValueError):
+            pass  # an unreadable document: lowered again and replaced
+    second, active = second_order_source(compiled)
+    fns = _functions(compiled.sources["numba"])
+    fns.update(_functions(second))
+    bodies = compiled.bodies or list(range(P))
+    act = np.zeros((P, 3, n + m + 1), np.int64)
+    nact = np.zeros((P, 3), np.int64)
+    tapes: list[dict[str, Tape]] = []
+    for i, ph in enumerate(model.phases):
+        own: dict[str, Tape] = {}
+        for kind in STAGE_KINDS:
+            fname = f"{kind}_{i}"
+            if kind in HESSIANS:
+                if fname not in active:
+                    continue  # no reset, or phase 0's (never applied)
+                block = active[fname]
+                h = HESSIANS.index(kind)
+                act[i, h, :len(block)] = block
+                nact[i, h] = len(block)
+            elif kind == "reset" and ph.reset is None:
+                continue
+            if fname in fns:
+                own[kind] = lower_source(fns[fname], _stage_outputs(
+                    kind, n, m, len(ph.residual), len(active.get(fname, ()))))
+            else:  # an alias of the body's function (the same expressions)
+                own[kind] = tapes[bodies[i]][kind]
+        tapes.append(own)
+    program = StageProgram(assemble(tapes, n, m, len(model.p) + n + 1, STAGE_KINDS), act, nact)
+    write_json(name, {"program": program.program.to_json(), "act": program.act.ravel().tolist(),
+                      "nact": program.nact.ravel().tolist()})
     return program

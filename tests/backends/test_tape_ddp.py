@@ -1,0 +1,117 @@
+"""The ddp method on the tape: the compiled stage kernels' numbers, with no compile per model.
+
+The reference is the specialised code of the same model: the stagewise
+module that :mod:`mpdopt_cli.backends.numba_stagewise` generates and numba
+compiles, with the Riccati recursion compiled for the model's size.  The
+tape's kernels (:mod:`mpdopt_cli.backends.tape_vm`) are generic code that
+only shares the arithmetic with it, so bit-for-bit agreement of every
+output checks the lowering of each generated function and each loop of the
+interpreted kernels.  Both sides compile once for the test cache folder
+(the numba side per model; two small models here).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from helpers import prepared, problem_dict
+from mpdopt_cli import api
+from mpdopt_cli.spec import problem_from_dict
+
+pytest.importorskip("numba")
+
+from mpdopt_cli.backends.tape_backend import TapeStagewise  # noqa: E402  (needs numba)
+from mpdopt_cli.optimize import ddp  # noqa: E402
+
+#: Two phases, the second a descriptor phase, both durations optimised (the
+#: stage kernels carry the durations as states: nth = P).
+DESCRIPTOR = problem_dict(phases=2, descriptor=True, optimize_duration=True)
+
+#: A reset into the second phase (its R_x, R_t and curvature composed into
+#: the first phase's last step), the durations fixed (nth = 0).
+RESET = {
+    "name": "tape-ddp-reset",
+    "states": ["y", "vy"], "controls": ["u"],
+    "parameters": {"g": 2.0, "e": 0.7},
+    "initial": {"y": 1.0, "vy": 0.3},
+    "phases": [
+        {"name": "fall", "duration": 0.9, "steps": 5,
+         "dynamics": {"y": "vy", "vy": "u - g - 0.1*vy*y"},
+         "cost": {"Qx": [0.2, 0.1], "Qu": 0.5, "running": "0.1*sin(t)*u*y"}},
+        {"name": "rise", "duration": 0.6, "steps": 4,
+         "reset": {"vy": "-e*vy + 0.3*sin(t)*y + 0.1*t", "y": "y + 0.2*t*vy**2"},
+         "dynamics": {"y": "vy", "vy": "u*cos(t) - g"},
+         "cost": {"Qu": 0.3, "terminal": "y**2*vy + 0.5*(y - 1)**2"}},
+    ],
+    "solver": {"method": "ddp"},
+}
+
+MODELS = {"descriptor": DESCRIPTOR, "reset": RESET}
+
+
+@pytest.fixture(scope="module", params=sorted(MODELS))
+def pair(request):
+    """(tape, numba) Prepared of one model, each with its stage kernels built."""
+    data = MODELS[request.param]
+    preps = [api.Prepared(problem_from_dict(copy.deepcopy(data)), b) for b in ("tape", "numba")]
+    kernels = [ddp.stagewise_for(p.layout) for p in preps]
+    assert isinstance(kernels[0], TapeStagewise) and not isinstance(kernels[1], TapeStagewise)
+    return request.param, preps, kernels
+
+
+def _outputs(kern, prep, seed):
+    """Everything the stage kernels give along one nominal, as a list of arrays."""
+    layout, model = prep.layout, prep.compiled
+    rng = np.random.default_rng(seed)
+    U = np.ascontiguousarray(layout.initial()[:layout.n_controls].reshape(-1, model.m)
+                             + 0.4 * rng.standard_normal((int(kern.offs[-1]), model.m)))
+    T = np.array([ph.duration for ph in model.phases], float) * (1 + 0.1 * rng.random(len(
+        model.phases)))
+    p = np.ascontiguousarray(model.p, float)
+    lo, hi = np.full(model.m, -1.5), np.full(model.m, 1.5)  # some inputs at a bound
+    X = np.zeros((kern.nodes, model.n))
+    free = np.full(model.m, np.inf)
+    out = [kern.rollout(U.copy(), X, 0.0, T, p, -free, free, U, X), X.copy()]
+    node_seed = 0.3 * rng.standard_normal((kern.nodes, model.n))
+    for s in (None, node_seed):
+        kern.H[:] = 0.0
+        out += [kern.data(U, X, T, p, s).copy(), kern.A.copy(), kern.B.copy(), kern.H.copy(),
+                kern.gx.copy()]
+        if kern.Apre is not None:
+            out += [kern.Apre.copy(), kern.Bpre.copy()]
+    for delta in (1e-8, 30.0):  # the first may fail (not positive definite), the second not
+        out.append(np.array(kern.riccati(U, delta, lo, hi), float))
+        out += [kern.kff.copy(), kern.Kfb.copy(), kern.S0.copy(), kern.s0.copy()]
+    Un, Xn = U.copy(), X.copy()
+    dT = 0.01 * rng.standard_normal(len(T))
+    out += [kern.rollout(U, X, 0.6, T + dT, p, lo, hi, Un, Xn, dT), Un, Xn, kern.res.copy()]
+    return out
+
+
+def test_stage_data_is_the_compiled_kernels(pair):
+    """A, B, ∇²H, dJ/dU, the duration terms (unseeded and with node seeds), the
+    gains and the value model, and both rollouts: equal to the last bit."""
+    name, preps, kernels = pair
+    got, want = (_outputs(k, p, seed=11) for k, p in zip(kernels, preps))
+    assert len(got) == len(want)
+    assert np.isfinite(want[0]) and want[0] != 0.0
+    if name == "reset":
+        assert kernels[0].Apre is not None  # the reset path ran
+    else:
+        assert kernels[0].nth == 2  # the durations' rows and columns ran
+    for a, b in zip(got, want):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), name
+    assert np.abs(want[4]).max() > 0  # the Hessians are not trivially zero
+
+
+def test_ddp_takes_the_same_iterations_on_the_tape(pair):
+    """The whole method on either set of kernels: the same iterations and J."""
+    name, preps, _ = pair
+    results = [api.solve(p, method="ddp", max_iter=30) for p in preps]
+    assert results[0].nit == results[1].nit > 1
+    assert results[0].cost == results[1].cost
+    assert results[0].cost_history == results[1].cost_history
+    np.testing.assert_array_equal(results[0].u, results[1].u)
