@@ -5,7 +5,15 @@ The command ``mpdopt`` and this API do the same things::
     from mpdopt_cli import load_problem, solve, write_results
     result = solve(load_problem("problems/rover-upright-smooth.toml"))
     write_results(result, "results/rover")
+
+``import mpdopt_cli`` loads no numeric library: each name of the API is
+imported on first use.  Reading and checking a problem file
+(:func:`load_problem`, the errors) needs neither numba nor matplotlib; the
+solvers need numba (a dependency of mpdopt), and asking for one where numba
+is not installed raises an ImportError that says so.
 """
+
+from ._version import __version__
 
 _LAZY = {
     **dict.fromkeys(["evaluate_controls", "prepare", "read_results", "solve", "solve_many",
@@ -22,25 +30,22 @@ __all__ = ["__version__", "load_problem", "prepare", "solve", "solve_many", "wri
            "MpcResult"]
 
 
-def _version() -> str:
-    # importlib.metadata costs more to import than the whole of `mpdopt --help`
-    # needs otherwise; only --version and the results folder ask for it.
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("mpdopt")
-    except PackageNotFoundError:  # pragma: no cover - running from a source tree
-        return "0.0.0"
-
-
 def __getattr__(name: str):
     # The API is imported on first use: `import mpdopt_cli` (and the console
     # script's start) loads no numeric library until something needs it.
-    if name == "__version__":
-        value = globals()["__version__"] = _version()
-        return value
     if name in _LAZY:
         from importlib import import_module
-        value = getattr(import_module(_LAZY[name], __name__), name)
+        try:
+            module = import_module(_LAZY[name], __name__)
+        except ModuleNotFoundError as exc:
+            if exc.name != "numba":
+                raise
+            raise ImportError(
+                f"mpdopt_cli.{name} needs numba, which is not installed: the solvers' "
+                "compiled kernels are built with it (pip install numba). Reading and "
+                "checking a problem file (load_problem, mpdopt check, mpdopt schema) "
+                "works without it.") from exc
+        value = getattr(module, name)
         globals()[name] = value
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -127,7 +127,7 @@ def run_one(spec: RunSpec, options: RunOptions) -> dict[str, Any]:
         :data:`STATUSES`.
     """
     # Imported here so that a worker pays for the solver stack only once it runs.
-    from .solve import run_solve
+    from ._solve import run_solve
 
     t0 = time.perf_counter()
     old_handler = None
@@ -235,7 +235,7 @@ def _worker_main(conn, stop, interruptible: bool) -> None:
     ``(k, record)`` until it receives None or the batch goes away.
     """
     _init_worker(stop, interruptible)
-    from . import solve  # noqa: F401 - the solver stack, before the first run
+    from . import _solve  # noqa: F401 - the solver stack, before the first run
     try:
         conn.send("ready")
         while True:

@@ -3,12 +3,25 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated, Optional
 
-from ..console import err, error_boundary, plain
-from ..report import plot_folders
+import typer
+
+from ..launch import loading
 
 
-def plot_command(folders: list[Path], out: Path | None) -> None:
+def plot_command(folders: Annotated[list[Path], typer.Argument(
+                     help="One or more results folders.", metavar="DIR")],
+                 out: Annotated[Optional[Path], typer.Option(
+                     "--out", "-o", metavar="DIR",
+                     help="Where overlaid figures go (several folders).")] = None) -> None:
+    """Redraw the figures of a results folder, or overlay several.
+
+    Example: mpdopt plot results/rover-upright results/rover-upright-smooth
+    """
+    with loading():  # the reporters load matplotlib
+        from ..console import err, error_boundary, plain
+        from ..report import plot_folders
     with error_boundary():
         written = plot_folders(folders, out)
         for path in written:
