@@ -59,7 +59,15 @@ class Prepared:
         # a hard point constraint's ½fᵀQf is not part of J (constraints.soft_problem)
         symbolic = build_model(constraints.soft_problem(problem) if hard else problem)
         self.compiled: CompiledModel = compile_model(symbolic)
-        self.backend = make_backend(backend or problem.solver.backend, self.compiled)
+        name = backend or problem.solver.backend
+        if name == "auto":  # the tape for a model whose kernels are not compiled yet
+            try:
+                from .backends.tape_backend import auto_backend
+            except ImportError:  # no numba: make_backend's own fallback
+                pass
+            else:
+                name = auto_backend(self.compiled, problem.solver.method)
+        self.backend = make_backend(name, self.compiled)
         sym = self.compiled.symbolic
         bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
         self.layout = Layout(self.backend, node_controls=sym.smoothing and bounded)

@@ -21,11 +21,47 @@ import time
 import numba  # noqa: F401  (import error → backend unavailable)
 import numpy as np
 
-from ..symbolic.tape import model_program, stage_program
+from ..cache import cache_dir
+from ..symbolic.codegen import source_hash
+from ..symbolic.tape import TapeError, model_program, stage_program
 from . import tape_vm
 from .base import Backend, node_seeds, node_time_adjoints, node_time_grid, packed_evaluation
 from .numba_stagewise import Stagewise
 from .riccati import riccati
+
+
+def auto_backend(model, method: str = "auto") -> str:
+    """The backend that ``backend = "auto"`` runs for ``model``: "numba" or "tape".
+
+    The specialised kernels (``"numba"``) where numba's cache already holds
+    the model's compiled sweep module (a model solved before with them), or
+    where the method is ``newton-cg`` (its complex-step products are not
+    held to the compiled rounding); else the tape, which compiles nothing per
+    model and gives the same J and gradient, the same stage data and so the
+    same iterations of ddp and of the line-search methods (lbfgs, cg, sd)
+    as the compiled kernels.  The tape never fills that cache: a model stays
+    on it until ``--backend numba`` compiles its kernels once.  A model the
+    tape cannot represent (:class:`~mpdopt_cli.symbolic.tape.TapeError`)
+    gets numba.
+
+    Parameters
+    ----------
+    model : CompiledModel
+    method : str
+        The problem's ``solver.method`` (``"auto"`` included).
+    """
+    if method == "newton-cg":
+        return "numba"
+    from .numba_backend import module_source
+
+    name = f"mpdopt_gen_{source_hash(module_source(model))}"
+    if any((cache_dir() / "numba" / "generated").glob(f"{name}.sweep-*.nbi")):
+        return "numba"
+    try:
+        model_program(model)  # (cached: the backend reads it back)
+    except TapeError:
+        return "numba"
+    return "tape"
 
 
 class TapeBackend(Backend):

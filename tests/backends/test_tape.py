@@ -234,9 +234,7 @@ def test_printed_source_lowers_to_the_same_values():
 
 # --- no compilation for a new model ---------------------------------------
 
-def _cache_files():
-    from mpdopt_cli.cache import cache_dir
-    root = cache_dir()
+def _compiled_files(root):
     return {p for p in root.rglob("*") if p.suffix in (".nbi", ".nbc", ".py")}
 
 
@@ -245,19 +243,25 @@ def _signatures():
             if hasattr(f, "signatures")}
 
 
-def test_a_new_model_compiles_nothing():
+def test_a_new_model_compiles_nothing(tmp_path, monkeypatch):
     """After one model, a model never seen (a fresh constant in its dynamics) runs
-    with no new compiled signature, no generated module and no file of numba's cache."""
+    with no new compiled signature, no generated module and no file of numba's cache.
+
+    The new model is built in a cache folder of its own (the interpreter, loaded
+    from the test cache folder before, stays loaded), so the folder watched holds
+    this model's files alone, whatever other tests write into theirs meanwhile."""
     warm = prepared(problem_dict(phases=2), "tape")
     warm.layout.fun(random_w(warm))
-    before_sigs, before_files = _signatures(), _cache_files()
+    before_sigs = _signatures()
     before_modules = {m for m in sys.modules if m.startswith("mpdopt_gen")}
+    monkeypatch.setenv("MPDOPT_CACHE_DIR", str(tmp_path))
     data = problem_dict(phases=2)
-    k = 1 + uuid.uuid4().int % 10 ** 6 / 10 ** 7  # a model this cache has not met
+    k = 1 + uuid.uuid4().int % 10 ** 6 / 10 ** 7  # a model no cache has met
     data["phases"][0]["dynamics"]["w"] = f"-a*sin(th) - {k!r}*c*w + u*cos(t)"
     fresh = prepared(data, "tape")
     J, g = fresh.layout.fun(random_w(fresh))
     assert math.isfinite(J) and np.isfinite(g).all()
     assert _signatures() == before_sigs
     assert {m for m in sys.modules if m.startswith("mpdopt_gen")} == before_modules
-    assert _cache_files() == before_files
+    assert any(tmp_path.glob("tape_*.json"))  # the model was lowered in that folder
+    assert _compiled_files(tmp_path) == set()

@@ -115,3 +115,50 @@ def test_ddp_takes_the_same_iterations_on_the_tape(pair):
     assert results[0].cost == results[1].cost
     assert results[0].cost_history == results[1].cost_history
     np.testing.assert_array_equal(results[0].u, results[1].u)
+
+
+def test_auto_runs_the_tape_until_the_kernels_are_compiled(pair, tmp_path, monkeypatch):
+    """backend = "auto": numba where numba's cache holds the model's sweep module (the
+    fixture compiled it in the test cache folder), the tape in a cache folder that does
+    not; numba for newton-cg either way; a named backend is never replaced."""
+    from mpdopt_cli.backends.tape_backend import auto_backend
+
+    name, preps, _ = pair
+    model = preps[1].compiled
+    assert auto_backend(model, "auto") == auto_backend(model, "ddp") == "numba"
+    problem = preps[1].problem
+    assert problem.solver.backend == "auto"
+    assert api.Prepared(problem).backend.name == "numba"
+    monkeypatch.setenv("MPDOPT_CACHE_DIR", str(tmp_path))  # nothing compiled in there
+    for method in ("auto", "ddp", "lbfgs", "cg", "sd"):
+        assert auto_backend(model, method) == "tape"
+    assert auto_backend(model, "newton-cg") == "numba"
+    assert api.Prepared(problem).backend.name == "tape"
+    assert api.Prepared(problem, "numpy").backend.name == "numpy"  # named: kept
+
+
+def _signatures():
+    from mpdopt_cli.backends import riccati, tape_vm
+
+    funcs = dict(vars(tape_vm), riccati=riccati.riccati)
+    return {name: len(f.signatures) for name, f in funcs.items() if hasattr(f, "signatures")}
+
+
+def test_a_new_model_runs_ddp_compiling_nothing(pair, tmp_path, monkeypatch):
+    """After the fixture's model, ddp on a model never seen (built in a cache folder of
+    its own) compiles no new signature and writes no generated module or numba file."""
+    import uuid
+
+    _, preps, _ = pair
+    api.solve(preps[0], method="ddp", max_iter=2)  # the interpreted kernels, loaded
+    before = _signatures()
+    monkeypatch.setenv("MPDOPT_CACHE_DIR", str(tmp_path))
+    data = copy.deepcopy(RESET)
+    k = 1 + uuid.uuid4().int % 10 ** 6 / 10 ** 7  # a model no cache has met
+    data["phases"][0]["dynamics"]["vy"] = f"u - g - {k!r}*vy*y"
+    prep = api.Prepared(problem_from_dict(data))
+    assert prep.backend.name == "tape" and prep.method == "ddp"  # both "auto"
+    result = api.solve(prep, max_iter=5)
+    assert result.nit >= 1 and np.isfinite(result.cost)
+    assert _signatures() == before
+    assert not {p for p in tmp_path.rglob("*") if p.suffix in (".nbi", ".nbc", ".py")}
