@@ -6,7 +6,7 @@ from pathlib import Path
 from mpdopt_cli.commands.schema import schema_text
 from mpdopt_cli.spec import keys_table_markdown
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_readme_key_table_is_generated_from_the_models():

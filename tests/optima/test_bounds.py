@@ -24,7 +24,7 @@ from mpdopt_cli import solve, write_results
 from mpdopt_cli.api import Prepared, evaluate_controls
 from mpdopt_cli.spec import load_problem, problem_from_dict
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MIN_TIME = ROOT / "problems" / "min-time-double-integrator.toml"
 FISHING = ROOT / "problems" / "lotka-volterra-fishing.toml"
 MPDOPT = Path(sys.executable).with_name("mpdopt")
