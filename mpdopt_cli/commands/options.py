@@ -24,8 +24,9 @@ BACKENDS = " | ".join(BACKEND_NAMES)
 ProblemFile = Annotated[Path, typer.Argument(help="A problem file (.toml, .yaml, .yml).",
                                              metavar="FILE", show_default=False)]
 SetOption = Annotated[Optional[list[str]], typer.Option(
-    "--set", metavar="KEY=VALUE", help="Override a value of the file: KEY=VALUE, e.g. parameters.Mp=1.2 or "
-                  "phases[0].steps=400 (repeatable).", show_default=False)]
+    "--set", metavar="KEY=VALUE", show_default=False,
+    help="Override a value of the file: KEY=VALUE, e.g. parameters.Mp=1.2 or "
+         "phases[0].steps=400 (repeatable).")]
 ResultsFolder = Annotated[Optional[Path], typer.Option(
     "--out", "-o", metavar="DIR", help="Results folder (default: [output] dir or results/<name>).")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress.")]
