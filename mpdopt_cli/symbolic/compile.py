@@ -58,7 +58,6 @@ class CompiledPhase:
     point: Callable
     point_grad: Callable
     n_residual: int
-    sizes: dict[str, int] = field(default_factory=dict)
     #: ``reset(x, u, p, t) -> (R, R_x, R_t)`` of a phase that starts with a
     #: reset (x the previous phase's end state, t the switch time; u unused),
     #: or None for a continuous start.
@@ -297,7 +296,6 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
     ProblemError
         For a phase too costly to differentiate (:func:`check_compile_cost`).
     """
-    n, m = model.n, model.m
     bodies = phase_bodies(model)
     check_compile_cost(model, bodies)
     key = model_key(model)
@@ -339,7 +337,7 @@ def compile_model(model: SymbolicModel) -> CompiledModel:
             optimize_duration=ph.optimize_duration, duration_bounds=ph.duration_bounds,
             rhs=funcs["rhs"], jac=funcs["jac"], point=funcs["point"],
             point_grad=funcs["point_grad"], n_residual=len(ph.residual),
-            sizes={"n": n, "m": m}, reset=funcs.get("reset")))
+            reset=funcs.get("reset")))
     if fresh:
         write_json(cache_name, sources)
     joined = {k: "\n\n".join(v) for k, v in sources.items()}
