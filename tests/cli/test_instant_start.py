@@ -251,6 +251,8 @@ INTERRUPT_ON_IMPORT = textwrap.dedent("""
 @pytest.mark.parametrize("module,args", [
     ("typer", ["--help"]),                                # the command line itself
     ("mpdopt_cli.commands.schema", ["schema"]),           # a command's own module
+    ("mpdopt_cli.spec", ["schema"]),                      # what it loads when it runs
+    ("mpdopt_cli.commands._check", ["check", str(LQ)]),   # the module of a command's work
     ("numpy", ["check", str(LQ)]),                        # what that module loads
 ])
 def test_ctrl_c_while_a_command_loads_is_one_line_and_exit_130(tmp_path, module, args):
