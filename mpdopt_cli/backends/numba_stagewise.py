@@ -173,7 +173,8 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
               "from mpdopt_cli.backends._numba_env import njit\n"
               f"from {sweep_module} import {', '.join(names)}\n")
     second, active = second_order_source(model)
-    second = second.replace("def ", '@njit(cache=True, error_model="numpy")\ndef ')
+    # (called by the stage kernels alone: no CPython wrapper)
+    second = second.replace("def ", '@njit(cache=True, error_model="numpy", inner=True)\ndef ')
     # the Hessians' active blocks, as constants of the compiled code
     second += "".join(f"\nACT_{name.upper()} = np.array({idx!r}, dtype=np.int64)\n"
                       for name, idx in active.items())
@@ -315,13 +316,12 @@ class Stagewise:
             dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
         pre = () if self.Apre is None else (self.Apre, self.Bpre)
-        if seed is None:
-            self.module.stage_data_real(X, U, p, T, self.offs, self.A, self.B, self.H,
-                                        self.gu, self.gx, self.t0, *pre)
-        else:
-            self.module.stage_data_real_seeded(X, U, p, T, self.offs, self.A, self.B, self.H,
-                                               self.gu, self.gx, self.t0,
-                                               np.ascontiguousarray(seed, float), *pre)
+        # the seeded kernel with zeros where no seed is given: what
+        # stage_data_real computes, without compiling that wrapper as well
+        seed = (np.zeros((self.nodes, self.model.n)) if seed is None
+                else np.ascontiguousarray(seed, float))
+        self.module.stage_data_real_seeded(X, U, p, T, self.offs, self.A, self.B, self.H,
+                                           self.gu, self.gx, self.t0, seed, *pre)
         return self.gu
 
     def last_step(self, i: int) -> tuple[np.ndarray, np.ndarray]:

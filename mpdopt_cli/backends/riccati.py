@@ -125,7 +125,9 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
                     acc += B[k, c, a] * SA[c, b]
                 Qux[a, b] = acc
         # Controls held at a bound that the gradient pushes against stay put.
-        nf = 0
+        # an int64, not the literal 0: numba would compile _cholesky and
+        # _cholesky_solve once more for a Literal[int](0) argument
+        nf = np.int64(0)
         for a in range(m):
             held = (U[k, a] <= lo[a] and qu[a] > 0.0) or (U[k, a] >= hi[a] and qu[a] < 0.0)
             free[a] = not held

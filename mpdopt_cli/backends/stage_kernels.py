@@ -19,10 +19,14 @@ derivatives (``hess_{i}``, ``point_hess_{i}`` on their active blocks
 ``CONGRUENCE``
     ``_congruence_{name}``: out += D_aᵀ H D_a on the active block of the
     Hessian ``{name}`` (formatted once per Hessian function of a body).
+
+Only compiled code calls these (the horizon's kernels of the generated
+module), so they are compiled without a CPython wrapper (``inner=True``,
+:func:`~mpdopt_cli.backends._numba_env.njit`).
 """
 
 REFERENCE = '''
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inner=True)
 def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
     # phase durations; ts: the horizon's absolute start time; ip: the phase's index (a run-time input, so that the
@@ -130,7 +134,7 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
         lam[j] += seed[0, j]
 '''
 REAL = '''
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inner=True)
 def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
@@ -338,7 +342,7 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
 '''
 
 CONGRUENCE = '''
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inner=True)
 def _congruence_{name}(Hs, D, HD, out):
     # The upper triangle of out (nv, nv) += D_aᵀ Hs D_a, where Hs (na, na) is
     # {name}'s Hessian on its active block, act (na,) the block's rows of
@@ -372,7 +376,7 @@ def _congruence_{name}(Hs, D, HD, out):
 # (λ⁻ = R_xᵀλ⁺ enters phase {ip}'s step Hamiltonians, so their λᵀ∇²F is that of
 # λ⁺ᵀR∘F) and ``reset_compose_{i}`` after phase {ip}'s, on its last step k.
 RESET = '''
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inner=True)
 def reset_adjoint_{i}(xm, u, p, tsw, lam, R, Rx, Rt, lamp):
     # R, R_x, R_t at (x⁻, t_s) into R, Rx, Rt; λ⁺ kept in lamp, lam ← R_xᵀλ⁺.
     n = {n}
@@ -387,7 +391,7 @@ def reset_adjoint_{i}(xm, u, p, tsw, lam, R, Rx, Rt, lamp):
     return 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inner=True)
 def reset_compose_{i}(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre):
     # Step k ends phase {ip}: its map becomes x⁺ = R(F_k(x, T, u), t_s(T)).
     # A_k, B_k ← R_x [A_k B_k] (+ R_t on the duration columns of T_0..T_{ip},
