@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 from ..launch import loading
 
 
 def schema_text() -> str:
     """The JSON Schema of the problem file, as ``mpdopt schema`` prints it."""
+    import json
+
     from ..spec import problem_json_schema  # pydantic and the models: imported to run
     return json.dumps(problem_json_schema(), indent=2) + "\n"
 

@@ -107,3 +107,15 @@ def test_the_package_without_numba_imports_and_says_why_a_solver_does_not():
     assert lines[1].startswith("ImportError mpdopt_cli.solve needs numba, which is not "
                                "installed"), lines[1]
     assert "pip install numba" in lines[1] and lines[1].endswith("| ModuleNotFoundError")
+
+
+def test_building_the_command_line_loads_no_commands_work():
+    # The declarations only: no module of a command's work, no console (rich),
+    # no models (pydantic); each is imported by the command that runs.
+    code = ("import sys, mpdopt_cli.cli; print(' '.join(sorted(m for m in sys.modules if "
+            "m.startswith(('mpdopt_cli.commands._', 'mpdopt_cli.console', 'mpdopt_cli.spec', "
+            "'rich', 'pydantic')))))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == ""
