@@ -136,7 +136,10 @@ def reached(J: float, best: float) -> bool:
     return bool(np.isfinite(J) and J <= best + RTOL * max(abs(best), 1.0))
 
 
-def study(paths: list[Path], n: int, seed: int, methods: tuple[str, ...]) -> list[dict]:
+def study(paths: list[Path], n: int, seed: int, methods: tuple[str, ...],
+          json_path: str | None = None) -> list[dict]:
+    """Every variant of every example; the records so far rewritten to ``json_path``
+    after each variant, so that a run cut short keeps what it solved."""
     records = []
     for path in paths:
         data = read_file(path)
@@ -154,6 +157,8 @@ def study(paths: list[Path], n: int, seed: int, methods: tuple[str, ...]) -> lis
                 f"{m} {J:.9g}{'' if rec['reached'][m] else '*'} ({out[m]['nit']} it, "
                 f"{out[m]['wall_s']:.1f} s)" for m, J in Js.items())
                 + f"  ({time.perf_counter() - start:.1f} s)", flush=True)
+            if json_path:
+                Path(json_path).write_text(json.dumps(records))
     return records
 
 
@@ -274,9 +279,7 @@ def main(argv: list[str] | None = None) -> None:
     else:
         paths = ([ROOT / "problems" / f"{n}.toml" for n in args.names] if args.names else
                  [Path(p) for p in sorted(glob.glob(str(ROOT / "problems" / "*.toml")))])
-        records = study(paths, args.variants, args.seed, methods)
-        if args.json:
-            Path(args.json).write_text(json.dumps(records))
+        records = study(paths, args.variants, args.seed, methods, args.json)
     text = report(records, methods, args)
     print(text)
     if args.out != "-":

@@ -246,9 +246,18 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                 if others[0][0].status != 3 and _disagree(opt.fun, others[0][0].fun) \
                         and list(THIRD_PATH) not in paths:
                     # two paths, two basins: a third, gentler one (see THIRD_PATH)
+                    paths.append(list(THIRD_PATH))
                     opt, history, nit, stages, more = _better(
                         layout, w0, run, callback, (opt, history, nit), stages,
                         list(THIRD_PATH), done=nit + sum(o[2] for o in others))
+                    others += more
+                if opt.status == Status.MAX_ITER and list(LAST_PATH) not in paths \
+                        and all(o[0].status != 3 for o in others):
+                    # the least J is no minimum: the paths crawled (see LAST_PATH)
+                    opt, history, nit, stages, more = _better(
+                        layout, w0, run, callback, (opt, history, nit), stages,
+                        list(LAST_PATH),
+                        done=nit + sum(o[2] for o in others))
                     others += more
             w = opt.x
             status, success, message = Status(opt.status), bool(opt.success), str(opt.message)
@@ -403,6 +412,17 @@ def _second_path(prep: Prepared, method: str, requested: str, init: Any,
 THIRD_PATH = [1e-5, 1e-3, 1e-1]
 #: Two paths "disagree" when their J differ by more than this (relative).
 DISAGREE = 1e-6
+
+#: The default method's last path, the problem as written (no continuation),
+#: run where the path of the least J ends at the iteration limit.  A weak first stage
+#: can leave the iterate where the Hessian of J is strongly indefinite all
+#: the way (every ddp step shifted by δ ~ 1e2-1e3, a gradient-like crawl):
+#: measured on a rover variant of bench/robustness.py (variant 8 of
+#: rover-upright), all three paths end at the limit of 10000 iterations (J
+#: 470.39, 676.39, 6575.27; L-BFGS 503.55), while the problem as written
+#: converges, at J 388.67 in 6779 iterations.  Run only then, so that no
+#: converged solve pays for it.
+LAST_PATH: list[float] = []
 
 
 def _disagree(a: float, b: float) -> bool:
