@@ -57,7 +57,7 @@ def probe_mpdopt(path: str, out: str) -> dict:
     start, cpu = time.perf_counter(), time.process_time()
     import mpdopt_cli.cli  # noqa: F401  (what the console script imports first)
     from mpdopt_cli import api
-    from mpdopt_cli.commands import solve as command
+    from mpdopt_cli.commands import _solve as command
     from mpdopt_cli.report import folder
     times: dict[str, list[float]] = {
         "import": [time.perf_counter() - start, time.process_time() - cpu]}

@@ -165,7 +165,7 @@ def model_key(model: SymbolicModel) -> str:
     forms the derivatives) are in the key, so a change of either never meets
     code it wrote before.
     """
-    from .. import __version__
+    from .._version import __version__
     from . import codegen
     parts = [__version__, Path(codegen.__file__).read_text(encoding="utf-8"),
              Path(__file__).read_text(encoding="utf-8"), repr([s.name for s in model.x]),

@@ -69,7 +69,13 @@ def test_the_work_of_a_command_is_reached_through_its_module():
 
 
 def test_the_version_is_the_projects_and_its_module_imports_nothing():
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    # the distribution takes its version from the module (one source)
+    assert "version" in pyproject["project"]["dynamic"]
+    assert pyproject["tool"]["setuptools"]["dynamic"]["version"] == {
+        "attr": "mpdopt_cli._version.__version__"}
+    from importlib.metadata import version
+    project = version("mpdopt")
     assert mpdopt_cli.__version__ == _version.__version__ == project
     source = Path(_version.__file__).read_text()
     assert "import" not in source.split('"""', 2)[2]  # after the docstring: no import

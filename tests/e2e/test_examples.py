@@ -7,7 +7,7 @@ solved it: the states must match the CSV and the cost summary.json's J, to
 
 The results folders are kept under the session's base temporary folder,
 ``examples/<stem>``, where tests/problems/test_problems_table.py (and
-tests/test_bounds.py for the minimum-time example) read the same results
+tests/optima/test_bounds.py for the minimum-time example) read the same results
 instead of solving an example a second time.
 
 The solves are the slow part (each example compiles its own kernels), and

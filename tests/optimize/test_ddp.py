@@ -151,7 +151,7 @@ def test_linear_quadratic_problem_in_one_newton_step():
     """J is quadratic in U: one exact Newton step lands on the optimum, so by
     default the method runs no penalty-continuation stages there; stages the
     file asks for are run (one step each, to the same optimum)."""
-    from test_lq_optimum import _affine_rk4, _problem
+    from optima.test_lq_optimum import _affine_rk4, _problem
 
     H, g, c = _affine_rk4()
     u_star = np.linalg.solve(H, -g)

@@ -15,7 +15,6 @@ class Armijo(LineSearch):
     """Backtracking: factor 0.5, quadratic interpolation when it helps."""
 
     name = "armijo"
-    value_only = True
 
     def search(self, ray: Ray, alpha0: float, c2: float) -> LineSearchResult:
         f0, s0, c1 = ray.f0, ray.slope0, self.c1

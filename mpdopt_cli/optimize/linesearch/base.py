@@ -138,8 +138,6 @@ class LineSearch:
     """
 
     name = ""
-    #: True when the search needs only cost values (no gradient) at trials.
-    value_only = False
 
     def __init__(self, *, c1: float = 1e-4, max_iter: int = 50, rtol: float = 1e-4) -> None:
         self.c1 = c1

@@ -20,7 +20,6 @@ class Brent(LineSearch):
     """Golden bracketing plus Brent minimisation, to ``rtol`` on the step."""
 
     name = "brent"
-    value_only = True
 
     def search(self, ray: Ray, alpha0: float, c2: float) -> LineSearchResult:
         f0 = ray.f0
