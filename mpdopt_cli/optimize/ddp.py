@@ -292,8 +292,11 @@ class _Durations:
         hi = np.broadcast_to(hi, z.shape)
         tau = float(np.mean(z[free] - T[free]))
         s = z - tau
-        v = dz - dz[free].mean()
         slack = 1e-12 * max(1.0, total)
+        # a motion below the slack over the whole step (round-off of dz, as
+        # where every duration is held and dT/dz = 0) reaches no breakpoint
+        v = dz - dz[free].mean()
+        v = np.where(np.abs(v) <= slack, 0.0, v)
         at_lo = ~free & (T <= lo + slack)
         at_hi = ~free & (T >= hi - slack)
         t = np.full(z.shape, np.inf)
