@@ -110,6 +110,19 @@ WARM_MULTIPLIERS = True
 #: the shifted plan alone, as the examples were measured with).
 WARM_FEEDBACK = False
 
+#: Shrinking mode without hard constraints: a warm-started solve that ends
+#: above the previous sample's J is solved again from the cold start
+#: (section 2's initial controls) and the lower J is kept.  Along the plan,
+#: the remaining optimum can only fall from sample to sample (Bellman's
+#: principle); a rise says the measured state moved the shifted plan into
+#: another basin (on an unstable stretch the warm start's open-loop rollout
+#: falls over: on the rover's 1 s lifted phase against a heavier arm a warm start
+#: converged to a plan that spins the arm round, J 550, where the cold start
+#: converged to J 29 upright).  In receding mode the horizon's end moves and
+#: J may rise without that; with hard constraints a lower J is not a more
+#: feasible plan.
+COLD_RETRY = True
+
 
 def restart(layout, *, x0: np.ndarray, t0: float, steps: list[int], durations: list[float]):
     """The same compiled layout started at ``x0``, ``t0`` with these steps and durations."""
@@ -165,6 +178,10 @@ class Controller:
         #: solve enforces them on its restarted grid (api.solve puts them there).
         self.hard = getattr(prep, "hard", None) is not None
         self.feedback = bool(self.mpc.feedback)
+        #: Samples solved again from the cold start (:data:`COLD_RETRY`), and
+        #: those whose cold plan was kept.
+        self.cold_solves = self.cold_kept = 0
+        self.last_cold = None
         if self.feedback and self.method != "ddp":
             raise ProblemError(f"feedback gains come from the ddp method, but this problem "
                                f"is solved by '{self.method}'", file=problem.source,
@@ -274,12 +291,24 @@ class Controller:
                     and warm.constraint_state is not None and warm.result is not None:
                 init = self._warm_result(warm, steps)
         # the file's method as `mpdopt solve` runs it ("auto" with its second path)
-        result = api.solve(prep, init=init,
-                           max_iter=self.max_iter if max_iter is None else max_iter)
+        budget = self.max_iter if max_iter is None else max_iter
+        result = api.solve(prep, init=init, max_iter=budget)
         if result.cause == "interrupted":
             raise KeyboardInterrupt
         if failed(result):
             return None, result
+        #: Whether this sample was solved again from the cold start, and kept it.
+        self.last_cold = None
+        if (COLD_RETRY and warm is not None and self.mode == "shrinking" and not self.hard
+                and warm.result is not None and result.cost > warm.result.cost):
+            cold = api.solve(prep, max_iter=budget)
+            if cold.cause == "interrupted":
+                raise KeyboardInterrupt
+            self.last_cold = bool(not failed(cold) and cold.cost < result.cost)
+            self.cold_solves += 1
+            if self.last_cold:
+                self.cold_kept += 1
+                result = cold
         return self._plan(layout, result, durations, steps), result
 
     def choose_warm(self, prep, y: np.ndarray, t_s: float, first: int, steps: list[int],

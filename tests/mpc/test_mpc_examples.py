@@ -1,5 +1,5 @@
-"""Closed loops on the examples of problems/: cartpole-mpc.toml as its header
-says, and the rover of rover-upright-smooth.toml against a mismatched plant.
+"""Closed loops on the examples of problems/: cartpole-mpc.toml and
+rover-upright-smooth-mpc.toml, as their headers say.
 
 The loops run through the Python API (``run_mpc``) on the files' own
 backend (numba: the model is compiled once, and tests/e2e/test_examples.py
@@ -46,36 +46,36 @@ def test_cartpole_example_is_receding_and_balances_past_its_horizon():
     assert abs(dq2[-1]) < 0.5 and abs(q1[-1] - 1.0) < 0.1
 
 
-ROVER = PROBLEMS / "rover-upright-smooth.toml"
-
-#: The paper's smoothed rover as a shrinking-horizon loop against a plant
-#: whose arm is 20 % heavier than modelled and which is hit by a torque
-#: pulse on the arm in the lifted phase (an acceleration of -20 rad/s² at
-#: its peak, Δθ' ≈ -1.8 rad/s), re-planned every 2 steps with at most 50
-#: ddp iterations and the gains between samples.  The lifted phase's end
-#: penalty is 1e3 instead of the file's 1e6: with 1e6 a sample's solve,
-#: warm-started from the shifted plan rolled out open loop from the measured
-#: state, does not recover from the heavier arm's deviation after the
-#: switch, and the closed loop ends further from upright than the replay
-#: (measured: |f| 13.6 with 20 iterations a sample, 23.8 with 200, against
-#: 8.3 replayed).
-ROVER_LOOP = [
-    'solver.method="ddp"', "phases[1].point_constraint.Q=1e3",
-    "mpc.sample_time=0.04", "mpc.max_iter=50", "mpc.feedback=true",
-    "mpc.plant.parameters.Mp=0.48",
-    'mpc.plant.disturbance.dtheta="-20*exp(-((t - 2.4)/0.05)**2)"',
-]
+ROVER = PROBLEMS / "rover-upright-smooth-mpc.toml"
 
 
-def test_rover_closed_loop_ends_nearer_upright_than_the_replay():
-    loop = run_mpc(load_problem(ROVER, ROVER_LOOP))
+def test_rover_example_closed_loop_makes_the_upright_the_replay_misses():
+    """rover-upright-smooth-mpc.toml as it is (its header has the numbers).
+
+    The smoothed rover in a shrinking loop against a 20 % heavier arm and a
+    torque pulse on it after the lift-off.  Measured: |f| at the end 0.079
+    closed loop against 9.18 replayed (a factor 116), J 65.9 against 5306.
+    Without the controller's cold retry (a warm-started solve that ends above
+    the previous sample's J is solved again from the cold start) the same
+    loop ends at |f| 3.9: its samples right after the lift-off converge to a
+    plan that spins the arm round.
+    """
+    problem = load_problem(ROVER)
+    assert problem.mpc.mode == "shrinking"
+    assert problem.mpc.plant.parameters == {"Mp": 0.48}  # 20 % above the model's 0.4
+    assert problem.mpc.plant.disturbance
+    loop = run_mpc(problem)
     assert loop.status == 0, loop.message
-    assert len(loop.solve_s) == 75 and not loop.failed.any()
+    assert len(loop.solve_s) == 100 and not loop.failed.any()
+    assert loop.t[-1] == pytest.approx(4.0)
     by_phase = {r["phase"]: r for r in loop.final_residuals}
     lifted, switch = by_phase["lifted"], by_phase["roving"]
-    # measured: |f| 1.93 closed loop against 8.30 replayed (a factor 4.3) at
-    # the end, 5.1e-4 against 2.7e-3 (a factor 5.3) at the switch
-    assert lifted["closed_loop"] < lifted["open_loop"] / 3
-    assert switch["closed_loop"] < switch["open_loop"] / 3
-    # the replay is the first plan, open loop on the same plant: it misses
+    # the replay (the first plan, open loop on the same plant) misses the upright
     assert lifted["open_loop"] > 5
+    # the closed loop makes it: near upright at rest at the start position
+    assert lifted["closed_loop"] < 0.1
+    assert lifted["closed_loop"] < lifted["open_loop"] / 50
+    assert switch["closed_loop"] < switch["open_loop"]
+    theta, dtheta = loop.x[-1, 0], loop.x[-1, 1]
+    assert abs(theta) < 0.1 and abs(dtheta) < 0.1
+    assert loop.closed_loop_cost < loop.open_loop_cost / 10
