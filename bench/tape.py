@@ -13,7 +13,12 @@ Writes ``bench/tape.md``:
    meets this model for the first time), ``--backend tape`` on an empty
    cache folder (the installation's very first solve, which compiles the
    interpreter), and ``--backend numba`` on an empty cache folder (today's
-   cost of a new model); J and iterations of each.
+   cost of a new model); J and iterations of each;
+3. where a new model's time goes in one process (L-BFGS);
+4. fresh processes of ``mpdopt solve FILE -q`` with the file's method and
+   backend (``auto``: ddp, on the tape for a new model), against
+   ``--backend numba`` on the same installation state (package functions
+   compiled, the model new), and once the model's kernels are compiled.
 
 Run from the repository root: ``.venv/bin/python bench/tape.py [--runs N]``
 (numba's specialised kernels of the problems are compiled, or loaded from
@@ -102,26 +107,94 @@ def _seconds(text: str) -> float:
     return float(value) * {"s": 1.0, "ms": 1e-3, "µs": 1e-6}[unit]
 
 
-def solve_process(path: Path, backend: str, cache: Path) -> dict:
-    """One fresh ``mpdopt solve PATH --backend B --method lbfgs`` on cache folder ``cache``."""
+def solve_process(path: Path, backend: str | None, cache: Path,
+                  method: str | None = "lbfgs") -> dict:
+    """One fresh ``mpdopt solve PATH --backend B --method M`` on cache folder ``cache``.
+
+    ``backend`` or ``method`` None: the file's (``auto`` on the examples),
+    and then ``-q`` instead of ``--json``, the command as a user types it
+    (summary.json read from the results folder).
+    """
     out = Path(tempfile.mkdtemp(prefix="mpdopt-tape-out-"))
     env = dict(os.environ, MPDOPT_CACHE_DIR=str(cache))
+    args = [sys.executable, "-c", CLI, "solve", str(path), "--out", str(out / "r")]
+    args += ["--backend", backend] if backend else []
+    args += ["--method", method] if method else []
+    args += ["--json"] if backend and method else ["-q"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", CLI, "solve", str(path), "--backend", backend,
-                           "--method", "lbfgs", "--out", str(out / "r"), "--json"],
-                          capture_output=True, text=True, env=env, cwd=ROOT, check=False)
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT, check=False)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    try:
+        summary = (json.loads(proc.stdout) if "--json" in args
+                   else json.loads((out / "r" / "summary.json").read_text()))
+    except (OSError, ValueError):
+        summary = None
     shutil.rmtree(out, ignore_errors=True)
-    if proc.returncode not in (0, 1):
+    if proc.returncode not in (0, 1) or summary is None:
         raise RuntimeError(f"{backend} on {path.name}: exit {proc.returncode}\n{proc.stderr}")
-    summary = json.loads(proc.stdout)
+    timings = summary.get("timings", {})
     return {"wall": wall, "cpu": (after.ru_utime - before.ru_utime)
             + (after.ru_stime - before.ru_stime),
             "J": summary.get("cost", summary.get("J")),
             "nit": summary.get("nit", summary.get("iterations")),
-            "compile": summary.get("timings", {}).get("compile_s")}
+            "compile": timings.get("compile_s"), "solve": timings.get("solve_s"),
+            "write": timings.get("write_s"), "backend": summary.get("backend"),
+            "method": summary.get("method")}
+
+
+def package_only(cache: Path) -> Path:
+    """A cache folder with what ``cache`` has of numba's package functions alone.
+
+    The state of an installation that has solved before (the interpreter,
+    the generic Riccati recursion, the Cholesky routines compiled) and meets
+    a new model: no model's source, tape or generated module.
+    """
+    fresh = Path(tempfile.mkdtemp(prefix="mpdopt-tape-cache-"))
+    for sub in (cache / "numba").glob("*"):
+        if sub.is_dir() and sub.name != "generated":
+            shutil.copytree(sub, fresh / "numba" / sub.name)
+    return fresh
+
+
+#: Problems of table 4 (the default method, ddp).
+DEFAULT_PROBLEMS = [ROOT / "problems" / "cartpole-swingup.toml",
+                    ROOT / "problems" / "rover-upright.toml"]
+
+
+def default_processes(path: Path, runs: int) -> list[list[object]]:
+    """Rows of table 4: ``mpdopt solve PATH -q`` (method and backend auto) on a new model."""
+    first = Path(tempfile.mkdtemp(prefix="mpdopt-tape-cache-"))
+    results = {"auto, empty cache (first solve of the installation)":
+               [solve_process(path, None, first, None)]}
+    label = "auto, package functions cached, new model"
+    results[label] = []
+    for _ in range(runs):
+        cache = package_only(first)
+        results[label].append(solve_process(path, None, cache, None))
+        shutil.rmtree(cache, ignore_errors=True)
+    cache = package_only(first)
+    results["--backend numba, package functions cached, new model"] = [
+        solve_process(path, "numba", cache, None)]
+    results["numba kernels cached (auto then picks numba)"] = [
+        solve_process(path, None, cache, None) for _ in range(runs)]
+    shutil.rmtree(cache, ignore_errors=True)
+    shutil.rmtree(first, ignore_errors=True)
+    rows = []
+    for label, runs_ in results.items():
+        med = {k: statistics.median(r[k] for r in runs_)
+               for k in ("wall", "cpu", "compile", "solve", "write")}
+        r0 = runs_[0]
+        rows.append([path.stem, label, r0["backend"], len(runs_), fmt_s(med["wall"]),
+                     fmt_s(med["cpu"]), fmt_s(med["compile"]), fmt_s(med["solve"]),
+                     fmt_s(med["solve"] / max(r0["nit"], 1)), fmt_s(med["write"]),
+                     f"{r0['J']:.14g}", r0["nit"]])
+    return rows
+
+
+DEFAULT_HEADER = ["problem", "run", "backend", "runs", "wall", "cpu", "compile", "solve",
+                  "per iteration", "write", "J", "nit"]
 
 
 def interpreter_only(cache: Path) -> Path:
@@ -254,11 +327,25 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3, help="cached process runs (median)")
     parser.add_argument("--skip-processes", action="store_true")
+    parser.add_argument("--default-only", action="store_true",
+                        help="print table 4 (the default method on a new model) alone")
     parser.add_argument("--probe", nargs=2, metavar=("FILE", "BACKEND"),
                         help="(internal) time one solve's parts in this process")
     args = parser.parse_args()
     if args.probe:
         probe(*args.probe)
+        return
+    rows = []
+    for path in DEFAULT_PROBLEMS:
+        rows += default_processes(path, args.runs)
+    default = ["## 4. The default method on a new model: `mpdopt solve FILE -q`", "",
+               "Fresh processes, method and backend `auto` (ddp; the tape where the model's "
+               "kernels are not compiled), results written as a user's solve writes them; "
+               "`wall`, `cpu`: the whole process (median of the runs); `compile`, `solve`, "
+               "`write`: summary.json's timings (wall); `per iteration`: solve over nit.", "",
+               table(DEFAULT_HEADER, rows), ""]
+    if args.default_only:
+        print("\n".join([*machine(ROOT), "", *default]))
         return
     lines = ["# The tape backend: interpreted sweeps against the specialised kernels", "",
              "Generated by `bench/tape.py`; see its docstring for what each column is.", "",
@@ -290,6 +377,7 @@ def main() -> None:
                   "written)", "", "Wall (CPU) seconds of each part; see `probe` in "
                   "`bench/tape.py`.", "",
                   table(["problem", "run", *PROBE_KEYS, "J", "nit"], rows), ""]
+    lines += default
     write_keeping_section(HERE / "tape.md", "\n".join(lines), "Notes")
     print("\n".join(lines))
 
