@@ -336,9 +336,9 @@ def main() -> None:
         probe(*args.probe)
         return
     rows = []
-    for path in DEFAULT_PROBLEMS:
+    for path in DEFAULT_PROBLEMS if args.default_only or not args.skip_processes else []:
         rows += default_processes(path, args.runs)
-    default = ["## 4. The default method on a new model: `mpdopt solve FILE -q`", "",
+    default = [] if not rows else ["## 4. The default method on a new model: `mpdopt solve FILE -q`", "",
                "Fresh processes, method and backend `auto` (ddp; the tape where the model's "
                "kernels are not compiled), results written as a user's solve writes them; "
                "`wall`, `cpu`: the whole process (median of the runs); `compile`, `solve`, "
