@@ -17,7 +17,9 @@ sample's solve time (:meth:`Controller.prep_for`).
 
 Warm start: the previous plan shifted by Ts, its last control repeated.  A
 solve that fails (a non-finite trajectory) is counted and the shifted
-previous plan is applied instead.  Where the previous solve left feedback
+previous plan is applied instead.  In shrinking mode a warm-started solve
+that ends above the previous sample's J is solved again from the cold start
+and the lower J kept (:data:`COLD_RETRY`).  Where the previous solve left feedback
 gains (method ddp), a second candidate is the shifted plan rolled out on the
 model from the measured state with them, u_k = U_k + K_k (x_k - X_k): through
 an unstable stretch the open-loop controls drift far from the plan within a
@@ -112,7 +114,8 @@ WARM_FEEDBACK = False
 
 #: Shrinking mode without hard constraints: a warm-started solve that ends
 #: above the previous sample's J is solved again from the cold start
-#: (section 2's initial controls) and the lower J is kept.  Along the plan,
+#: (section 2's initial controls, with the continuation of a cold solve)
+#: and the lower J is kept.  Along the plan,
 #: the remaining optimum can only fall from sample to sample (Bellman's
 #: principle); a rise says the measured state moved the shifted plan into
 #: another basin (on an unstable stretch the warm start's open-loop rollout
