@@ -64,10 +64,9 @@ def pair(request):
 
 def _outputs(kern, prep, seed):
     """Everything the stage kernels give along one nominal, as a list of arrays."""
-    layout, model = prep.layout, prep.compiled
+    model = prep.compiled
     rng = np.random.default_rng(seed)
-    U = np.ascontiguousarray(layout.initial()[:layout.n_controls].reshape(-1, model.m)
-                             + 0.4 * rng.standard_normal((int(kern.offs[-1]), model.m)))
+    U = np.ascontiguousarray(0.2 + 0.4 * rng.standard_normal((int(kern.offs[-1]), model.m)))
     T = np.array([ph.duration for ph in model.phases], float) * (1 + 0.1 * rng.random(len(
         model.phases)))
     p = np.ascontiguousarray(model.p, float)
@@ -162,3 +161,16 @@ def test_a_new_model_runs_ddp_compiling_nothing(pair, tmp_path, monkeypatch):
     assert result.nit >= 1 and np.isfinite(result.cost)
     assert _signatures() == before
     assert not {p for p in tmp_path.rglob("*") if p.suffix in (".nbi", ".nbc", ".py")}
+
+
+def test_restarted_kernels_are_the_compiled_ones(pair):
+    """From another start state, start time and step counts (the closed loop's
+    restarts): the same numbers again, nothing rebuilt."""
+    name, preps, kernels = pair
+    P, n = len(preps[0].compiled.phases), preps[0].compiled.n
+    steps = [3 + i for i in range(P)]
+    moved = [k.restarted(np.linspace(0.1, 0.4, n), 0.35, steps) for k in kernels]
+    assert moved[0].program is kernels[0].program and int(moved[0].offs[-1]) == sum(steps)
+    got, want = (_outputs(k, p, seed=5) for k, p in zip(moved, preps))
+    for a, b in zip(got, want):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), name
