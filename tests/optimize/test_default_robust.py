@@ -46,3 +46,16 @@ def test_liftoff_variant_reaches_ipopts_minimum():
     assert res.success, res.message
     assert res.method == "ddp"
     assert res.cost <= 404.814343 * (1 + 1e-6), res.message
+
+
+@pytest.mark.slow
+def test_liftoff_variant_held_durations_do_not_stop_ddp():
+    # g=3.75, rw=0.0394, Mw=1.06, Jw=5.1e-4, Mp=0.276, L=0.126, k=0.303, R=3,
+    # point weights 5.1e3 and 2.3e3; one stage at 1e-4 leaves both durations
+    # at their bounds (T1 = 2.5, T2 = 0.5), where the duration step is
+    # round-off: ddp ended there with "line search failed" at J 2.4e5.
+    # Reference: L-BFGS from the same start, J = 38.0459079 (3090 iterations).
+    prep = prepare(_variant("rover-upright-liftoff", 2), backend="numba")
+    res = solve(prep, method="ddp", continuation=[1e-4])
+    assert res.success, res.message
+    assert res.cost <= 38.0459079 * (1 + 1e-6), res.message
