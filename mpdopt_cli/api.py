@@ -52,7 +52,8 @@ class Prepared:
         or the cache load of the compiled backend).
     """
 
-    def __init__(self, problem: Problem, backend: str | None = None) -> None:
+    def __init__(self, problem: Problem, backend: str | None = None, *,
+                 repeated: bool = False) -> None:
         start = time.perf_counter()
         self.problem = problem
         hard = constraints.has_hard_constraints(problem)
@@ -60,7 +61,7 @@ class Prepared:
         symbolic = build_model(constraints.soft_problem(problem) if hard else problem)
         self.compiled: CompiledModel = compile_model(symbolic)
         name = backend or problem.solver.backend
-        if name == "auto":  # the tape for a model whose kernels are not compiled yet
+        if name == "auto" and not repeated:  # the tape for a model not compiled yet
             try:
                 from .backends.tape_backend import auto_backend
             except ImportError:  # no numba: make_backend's own fallback
@@ -85,6 +86,8 @@ class Prepared:
         # where they count as compile time as well.
         if self.backend.name == "numba":
             self.kernels_s = self.warm(self.method)
+            from .backends.tape_backend import mark_ready
+            mark_ready(self.compiled, problem.solver.method)  # auto may take them now
         self.compile_s = time.perf_counter() - start
 
     def warm(self, method: str) -> float:
@@ -146,11 +149,17 @@ class Prepared:
         return self.compiled.symbolic.smoothing
 
 
-def prepare(problem: Problem | str | Path, *, backend: str | None = None) -> Prepared:
-    """Validate (if given a path) and compile a problem."""
+def prepare(problem: Problem | str | Path, *, backend: str | None = None,
+            repeated: bool = False) -> Prepared:
+    """Validate (if given a path) and compile a problem.
+
+    ``repeated``: the model will be solved many times (a closed loop), so
+    ``backend = "auto"`` compiles its kernels instead of starting on the
+    tape (see :func:`~mpdopt_cli.backends.tape_backend.auto_backend`).
+    """
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
-    return Prepared(problem, backend)
+    return Prepared(problem, backend, repeated=repeated)
 
 
 def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None,

@@ -33,35 +33,59 @@ from .riccati import riccati
 def auto_backend(model, method: str = "auto") -> str:
     """The backend that ``backend = "auto"`` runs for ``model``: "numba" or "tape".
 
-    The specialised kernels (``"numba"``) where numba's cache already holds
-    the model's compiled sweep module (a model solved before with them), or
-    where the method is ``newton-cg`` (its complex-step products are not
-    held to the compiled rounding); else the tape, which compiles nothing per
-    model and gives the same J and gradient, the same stage data and so the
-    same iterations of ddp and of the line-search methods (lbfgs, cg, sd)
-    as the compiled kernels.  The tape never fills that cache: a model stays
-    on it until ``--backend numba`` compiles its kernels once.  A model the
-    tape cannot represent (:class:`~mpdopt_cli.symbolic.tape.TapeError`)
-    gets numba.
+    The specialised kernels (``"numba"``) where they are compiled for this
+    model and this method (:func:`kernels_ready`: a solve with them, or the
+    background compile that ``mpdopt solve`` starts after a solve on the
+    tape, finished), or where the method is ``newton-cg`` (its complex-step
+    products are not held to the compiled rounding); else the tape, which
+    compiles nothing per model and gives the same J and gradient, the same
+    stage data and so the same iterations of ddp and of the line-search
+    methods (lbfgs, cg, sd) as the compiled kernels.  A model the tape
+    cannot represent (:class:`~mpdopt_cli.symbolic.tape.TapeError`) gets
+    numba.  A closed loop (:func:`mpdopt_cli.mpc.run_mpc`) does not ask:
+    it solves its model at every sample, so it compiles the kernels before
+    the loop starts.
 
     Parameters
     ----------
     model : CompiledModel
     method : str
-        The problem's ``solver.method`` (``"auto"`` included).
+        The problem's ``solver.method`` as written (``"auto"`` included).
     """
-    if method == "newton-cg":
-        return "numba"
-    from .numba_backend import module_source
-
-    name = f"mpdopt_gen_{source_hash(module_source(model))}"
-    if any((cache_dir() / "numba" / "generated").glob(f"{name}.sweep-*.nbi")):
+    if method == "newton-cg" or kernels_ready(model, method):
         return "numba"
     try:
         model_program(model)  # (cached: the backend reads it back)
     except TapeError:
         return "numba"
     return "tape"
+
+
+def _ready_name(model, method: str) -> str:
+    from .numba_backend import module_source
+
+    return f"ready_{source_hash(module_source(model))}_{method}.txt"
+
+
+def kernels_ready(model, method: str) -> bool:
+    """Whether the compiled kernels of ``model`` for ``method`` are in the cache.
+
+    True once a solve on the numba backend has compiled (or loaded) every
+    kernel the file's ``method`` calls (:func:`mark_ready`).
+    """
+    return (cache_dir() / _ready_name(model, method)).is_file()
+
+
+def mark_ready(model, method: str) -> None:
+    """Record that the kernels of ``model`` for ``method`` are compiled.
+
+    Called after the numba backend has compiled and run every kernel the
+    method needs; :func:`auto_backend` reads it.  An unwritable cache folder
+    records nothing (noticed once by :mod:`mpdopt_cli.cache`).
+    """
+    from ..cache import write_text
+
+    write_text(_ready_name(model, method), f"{method}\n")
 
 
 class TapeBackend(Backend):

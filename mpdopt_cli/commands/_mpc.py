@@ -147,7 +147,7 @@ def run_mpc_command(file: Path, *, out: Path | None = None, overrides: list[str]
     folder = results_folder(problem, out)
     progress = SampleProgress(enabled=not quiet)
     progress.note(f"compiling {problem.name} ...")
-    prep = api.prepare(problem, backend=backend)
+    prep = api.prepare(problem, backend=backend, repeated=True)  # a loop: compiled kernels
     if not isinstance(problem.output.animation, bool):
         plan_animation(problem.output.animation, list(problem.states),
                        prep.compiled.symbolic.parameters, file=problem.source)

@@ -101,6 +101,14 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
                           on_warning=lambda text: progress.note(f"warning: {text}"))
     except OSError as error:
         raise _save_elsewhere(result, folder, error) from error
+    if prep.backend.name == "tape" and (backend or problem.solver.backend) == "auto":
+        # auto ran a model not compiled yet on the tape: compile its kernels
+        # now, detached, so that its next solve runs them
+        from ._compile_later import start
+        pid = start(file, list(overrides or []), problem.solver.method)
+        if pid is not None:
+            progress.note(f"compiling the numba kernels in the background for the next "
+                          f"solve (pid {pid})")
     if as_json:
         print((folder / SUMMARY_NAME).read_text(), end="")
     elif not quiet:

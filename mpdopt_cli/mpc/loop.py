@@ -182,7 +182,7 @@ def run_mpc(problem: Problem | str | Path, *, prep=None, backend: str | None = N
         problem = load_problem(problem)
     mpc = check_mpc(problem)
     if prep is None:
-        prep = api.prepare(problem, backend=backend)
+        prep = api.prepare(problem, backend=backend, repeated=True)  # compiled kernels
     from .switched import has_decided_end, run_switched
     if has_decided_end(problem):  # a guard's crossing or a commanded switch ends a phase
         return run_switched(problem, prep, seed=seed, max_iter=max_iter, progress=progress,

@@ -13,6 +13,8 @@ interpreted kernels.  Both sides compile once for the test cache folder
 from __future__ import annotations
 
 import copy
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -117,23 +119,88 @@ def test_ddp_takes_the_same_iterations_on_the_tape(pair):
 
 
 def test_auto_runs_the_tape_until_the_kernels_are_compiled(pair, tmp_path, monkeypatch):
-    """backend = "auto": numba where numba's cache holds the model's sweep module (the
-    fixture compiled it in the test cache folder), the tape in a cache folder that does
-    not; numba for newton-cg either way; a named backend is never replaced."""
-    from mpdopt_cli.backends.tape_backend import auto_backend
+    """backend = "auto": numba once the file's method has its kernels compiled (the
+    fixture's numba Prepared compiled them and recorded it), the tape in a cache folder
+    that has none and for a method not compiled yet; numba for newton-cg either way; a
+    named backend is never replaced; a recorded compile is taken at once."""
+    from mpdopt_cli.backends.tape_backend import auto_backend, kernels_ready, mark_ready
 
     name, preps, _ = pair
     model = preps[1].compiled
-    assert auto_backend(model, "auto") == auto_backend(model, "ddp") == "numba"
     problem = preps[1].problem
+    method = problem.solver.method
     assert problem.solver.backend == "auto"
+    assert kernels_ready(model, method)
+    assert auto_backend(model, method) == "numba"
     assert api.Prepared(problem).backend.name == "numba"
     monkeypatch.setenv("MPDOPT_CACHE_DIR", str(tmp_path))  # nothing compiled in there
-    for method in ("auto", "ddp", "lbfgs", "cg", "sd"):
-        assert auto_backend(model, method) == "tape"
+    for m in ("auto", "ddp", "lbfgs", "cg", "sd"):
+        assert auto_backend(model, m) == "tape"
     assert auto_backend(model, "newton-cg") == "numba"
     assert api.Prepared(problem).backend.name == "tape"
     assert api.Prepared(problem, "numpy").backend.name == "numpy"  # named: kept
+    mark_ready(model, "lbfgs")  # what a numba solve by lbfgs (or its background compile) leaves
+    assert auto_backend(model, "lbfgs") == "numba"
+    assert auto_backend(model, "ddp") == "tape"  # ddp's kernels are others
+
+
+def test_a_closed_loop_compiles_the_kernels(pair, monkeypatch):
+    """repeated=True (the closed loop solves its model at every sample): auto keeps the
+    compiled kernels where the rule would have chosen the tape."""
+    from mpdopt_cli.backends import tape_backend
+
+    _, preps, _ = pair
+    monkeypatch.setattr(tape_backend, "auto_backend", lambda model, method="auto": "tape")
+    problem = preps[1].problem
+    assert api.Prepared(problem).backend.name == "tape"
+    assert api.Prepared(problem, repeated=True).backend.name == "numba"
+
+
+def test_background_compile_records_the_kernels_and_runs_once(pair, tmp_path, monkeypatch):
+    """``mpdopt solve``'s detached compile after a solve on the tape: one process per
+    file, overrides and method (a lock), none when turned off; the compile itself (run
+    here in-process, on the fixture's model, whose kernels numba loads from the cache)
+    records the kernels ready, so auto takes numba, and removes its lock."""
+    import yaml
+
+    from mpdopt_cli.backends.tape_backend import auto_backend
+    from mpdopt_cli.commands import _compile_later
+
+    name, preps, _ = pair
+    data = copy.deepcopy(MODELS[name])
+    file = tmp_path / "model.yaml"
+    file.write_text(yaml.safe_dump(data))
+    method = preps[1].problem.solver.method
+    started = []
+
+    class Popen:
+        def __init__(self, args, **kwargs):
+            started.append((args, kwargs))
+            self.pid = 4242
+
+    monkeypatch.setattr(_compile_later.subprocess, "Popen", Popen)
+    monkeypatch.setenv("MPDOPT_BACKGROUND_COMPILE", "0")
+    assert _compile_later.start(file, [], method) is None and not started
+    monkeypatch.setenv("MPDOPT_BACKGROUND_COMPILE", "1")
+    assert _compile_later.start(file, ["parameters.g=2.0"], method) == 4242
+    assert _compile_later.start(file, ["parameters.g=2.0"], method) is None  # under way
+    ((args, kwargs),) = started
+    assert args[1:3] == ["-m", "mpdopt_cli.commands._compile_later"]
+    assert args[args.index("--set") + 1] == "parameters.g=2.0"
+    assert kwargs["start_new_session"] and kwargs["stdout"] is _compile_later.subprocess.DEVNULL
+    lock = Path(args[args.index("--lock") + 1])
+    assert lock.is_file()
+
+    shared = os.environ["MPDOPT_CACHE_DIR"]
+    monkeypatch.setenv("MPDOPT_CACHE_DIR", str(tmp_path / "fresh"))
+    assert auto_backend(preps[1].compiled, method) == "tape"
+    monkeypatch.setenv("MPDOPT_CACHE_DIR", shared)  # the compiled kernels are there
+    from mpdopt_cli.backends.tape_backend import _ready_name
+    (Path(shared) / _ready_name(preps[1].compiled, method)).unlink()
+    assert auto_backend(preps[1].compiled, method) == "tape"
+    assert _compile_later.main([str(file), "--method", method, "--lock", str(lock)]) == 0
+    assert not lock.exists()
+    assert auto_backend(preps[1].compiled, method) == "numba"
 
 
 def _signatures():

@@ -86,14 +86,15 @@ def test_timeout_bad_values_and_dask(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("backend, steps", [("numba", 50000), ("numpy", 5000)])
-def test_a_run_past_the_timeout_fails_and_the_others_go_on(tmp_path, backend, steps):
+@pytest.mark.parametrize("backend, steps, limit", [("numba", 50000, 60), ("numpy", 5000, 20)])
+def test_a_run_past_the_timeout_fails_and_the_others_go_on(tmp_path, backend, steps, limit):
     # numpy: fewer steps, so the optimiser is past its first sweeps (where a
-    # stop leaves a best iterate) well before the limit.
+    # stop leaves a best iterate) well before the limit.  numba: the limit
+    # leaves room for the cold compile of the model (the time counts against
+    # it) on a machine whose other core runs another test process.
     (tmp_path / "good.toml").write_text(LQ)
     (tmp_path / "slow.toml").write_text(SLOW.replace("steps = 50000", f"steps = {steps}"))
     out, junit = tmp_path / "out", tmp_path / "junit.xml"
-    limit = 20
     start = time.perf_counter()
     proc = run_mpdopt("batch", "good.toml", "slow.toml", "--out", out, "--jobs", "2",
                       "--timeout", str(limit), "--backend", backend, "--no-figures",
