@@ -84,8 +84,9 @@ class Prepared:
         # happens and a solve's time is the optimisation alone; with the
         # numpy reference they are compiled by the first solve (see `solve`),
         # where they count as compile time as well.
-        if self.backend.name == "numba":
+        if self.backend.name in ("numba", "tape"):  # (the tape: its cached machine code)
             self.kernels_s = self.warm(self.method)
+        if self.backend.name == "numba":
             from .backends.tape_backend import mark_ready
             mark_ready(self.compiled, problem.solver.method)  # auto may take them now
         self.compile_s = time.perf_counter() - start

@@ -16,9 +16,11 @@ from .errors import ProblemError
 #: stagewise Newton method and the line-search methods of :mod:`mpdopt_cli.optimize`.
 METHOD_NAMES: tuple[str, ...] = ("auto", "ddp", "lbfgs", "cg", "sd", "newton-cg")
 
-#: Backends of the sweeps: ``"auto"`` (the compiled one where numba imports),
-#: the numpy reference, the compiled kernels, and the interpreter that
-#: runs every model with one compiled program.
+#: Backends of the sweeps: ``"auto"`` (the interpreter for a model whose
+#: kernels are not compiled yet, else the compiled kernels; see
+#: :func:`mpdopt_cli.backends.tape_backend.auto_backend`), the numpy
+#: reference, the compiled kernels, and the interpreter that runs every
+#: model with one compiled program.
 BACKEND_NAMES: tuple[str, ...] = ("auto", "numpy", "numba", "tape")
 
 #: Line searches of the line-search methods.

@@ -114,6 +114,14 @@ class TapeBackend(Backend):
         self._p = np.ascontiguousarray(model.p, dtype=float)
         self._time_weight = float(model.symbolic.time_weight)
         self._resized()
+        # the interpreter's machine code is loaded (or, once per
+        # installation, compiled) by its first call: made here, so that it
+        # counts as compile time and no solve pays it
+        U = [np.zeros((N, model.m)) for N in self.steps]
+        T = np.array([ph.duration for ph in model.phases])
+        with np.errstate(all="ignore"):
+            self.evaluate(U, T, gradient=True)
+            self.cost(U, T)
         self.compile_time = time.perf_counter() - start
 
     def stagewise(self, durations: bool = False, *, x0=None, t0: float = 0.0, steps=None):

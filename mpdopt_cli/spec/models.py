@@ -263,7 +263,10 @@ class Solver(_Table):
     backend: Literal[BACKEND_NAMES] = Field("auto", description=(
         'Backend of the forward sweep and the adjoint: "numpy" (reference), '
         '"numba" (compiled per model), "tape" (one interpreter compiled once, no '
-        'compilation per model) or "auto".'))
+        'compilation per model) or "auto": the tape for a model whose numba kernels '
+        'are not compiled yet (same iterations and J; mpdopt solve then compiles them '
+        'in the background for the next solve), numba once they are, and always for '
+        'newton-cg and for the closed loop.'))
     constraint_tol: float = Field(1e-6, gt=0, allow_inf_nan=False, strict=True, description=(
         "The largest violation of a hard constraint accepted at a solution (absolute, "
         "in the constraint's own units)."))
