@@ -234,7 +234,39 @@ def _horizon(problem, st: _State, t_s: float, warm: Plan | None, receding: bool)
     horizon = None
     if problem.horizon is not None and not receding:
         horizon = float(problem.horizon) - t_s
+        _fit(bounds, durations, ends, horizon)
     return steps, durations, bounds, horizon
+
+
+def _fit(bounds: list, durations: list, ends: list, horizon: float) -> None:
+    """Duration bounds of the decided phases that can sum to what is left of the horizon.
+
+    The plant may end a phase later than the file's bounds let a plan end it
+    (a guard crossed late behind a model mismatch; a phase already past its
+    upper bound), so the lower bounds of the phases still ahead can sum past
+    the remaining horizon, or the upper ones fall short of it, and no plan
+    could meet them.  Then they are scaled, all by one factor, just enough to
+    hold it: the loop plans the best motion the time left allows instead of
+    stopping.  In place; nothing changes while the file's bounds fit.
+    """
+    free = [i for i, end in enumerate(ends) if end is not None]
+    room = horizon - sum(durations[i] for i, end in enumerate(ends) if end is None)
+    if not free or room <= 0.0:
+        return
+    lo = sum(bounds[i][0] for i in free)
+    hi = sum(bounds[i][1] for i in free)
+    if lo > room:
+        f = room / lo * (1.0 - 1e-9)
+        for i in free:
+            bounds[i] = (bounds[i][0] * f, max(bounds[i][1], bounds[i][0] * f))
+    elif hi < room:
+        f = room / hi * (1.0 + 1e-9)
+        for i in free:
+            bounds[i] = (bounds[i][0], bounds[i][1] * f)
+    else:
+        return
+    for i in free:
+        durations[i] = float(np.clip(durations[i], *bounds[i]))
 
 
 def _resampled(warm: Plan, phase: int, N: int, T: float, offset: float) -> np.ndarray:

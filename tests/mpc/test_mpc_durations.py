@@ -246,3 +246,30 @@ def test_the_results_folder_marks_the_commanded_switch(tmp_path):
     assert [r[1] for r in rows][-3:] == ["fast"] * 3
     for name in ("closed_loop_states.png", "closed_loop_controls.png"):
         assert (tmp_path / "r" / name).stat().st_size > 0
+
+
+def test_a_phase_ended_late_leaves_bounds_that_fit_the_horizon(tmp_path):
+    # The plant still in "slow" at 1.25 s of the 1.3 s horizon (a guard
+    # crossed late behind a mismatch): the file's lower bounds ahead (1e-3
+    # left of "slow", 0.1 of "fast") sum past the 0.05 s left, which the
+    # restarted layout refused as bad input in the middle of the loop. They
+    # shrink to fit; the solve on what is left runs.
+    from mpdopt_cli.mpc import switched
+
+    text = gain_text(fast="optimize_duration = true\nduration_bounds = [0.1, 1.0]",
+                     horizon="horizon = 1.3", slow=1.1)
+    problem = _problem(tmp_path, text)
+    prep = api.prepare(problem)
+    st = switched._State()
+    steps, durations, bounds, horizon = switched._horizon(problem, st, 1.25, None, False)
+    assert horizon == pytest.approx(0.05)
+    lo, hi = sum(b[0] for b in bounds), sum(b[1] for b in bounds)
+    assert lo <= horizon <= hi
+    assert all(b[0] <= d <= b[1] for b, d in zip(bounds, durations))
+    assert bounds[1][1] == 1.0 and bounds[1][0] < 0.1  # only what had to move
+    layout = prep.layout.restart(x0=np.array([0.5]), t0=1.25, steps=steps,
+                                 durations=durations, duration_bounds=bounds, horizon=horizon)
+    assert sum(layout.durations_of(layout.initial())) == pytest.approx(0.05, abs=1e-12)
+    # while the file's bounds fit, nothing moves
+    steps, durations, bounds, horizon = switched._horizon(problem, st, 0.5, None, False)
+    assert bounds[1] == (0.1, 1.0) and bounds[0] == (pytest.approx(1e-3), pytest.approx(1.5))
