@@ -169,7 +169,7 @@ def test_background_compile_records_the_kernels_and_runs_once(pair, tmp_path, mo
     name, preps, _ = pair
     data = copy.deepcopy(MODELS[name])
     file = tmp_path / "model.yaml"
-    file.write_text(yaml.safe_dump(data))
+    file.write_text(yaml.safe_dump(data, sort_keys=False))  # the same model: the same order
     method = preps[1].problem.solver.method
     started = []
 
