@@ -52,11 +52,19 @@ def _ops(expr) -> int:
 
 
 def _backend_name(requested: str) -> str:
-    """The backend a solve would use (``"auto"``: numba where it is installed)."""
+    """The backend a solve would use, said without importing numba.
+
+    ``"auto"`` where numba is installed runs a model on the tape until its
+    compiled kernels are in the cache
+    (:func:`mpdopt_cli.backends.tape_backend.auto_backend`); which of the two
+    a given solve gets depends on the cache, which ``check`` does not read.
+    """
     if requested != "auto":
-        return requested
+        return f"{requested} backend"
     from importlib.util import find_spec  # finds numba without importing it
-    return "numba" if find_spec("numba") is not None else "numpy"
+    if find_spec("numba") is None:
+        return "numpy backend"
+    return "backend auto: the tape until the model's numba kernels are compiled"
 
 
 def validate(file: Path, overrides: list[str]):
@@ -121,7 +129,7 @@ def run_check(file: Path, overrides: list[str]) -> None:
         out.print(plain(text))
 
     say(f"{problem.name}: valid, compiled in {seconds:.2f} s (method "
-        f"{problem.solver.method}, {_backend_name(problem.solver.backend)} backend)")
+        f"{problem.solver.method}, {_backend_name(problem.solver.backend)})")
     say(f"states   ({len(sym.state_names)}): {', '.join(sym.state_names)}")
     say(f"controls ({len(sym.control_names)}): {', '.join(sym.control_names) or '-'}"
         + ("  [smoothing on: optimised inputs are the rates "
