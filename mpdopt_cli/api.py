@@ -241,34 +241,42 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                 second = _second_path(prep, method, requested, init, continuation)
             stages = list(continuation)  # max_iter bounds all stages together
             outcome = None
-            if prep.hard is not None:
-                if not prep.hard.soft_penalties:
-                    stages = []  # no penalty left for a continuation to scale
-                outcome = _constrained(prep, w0, stages, run, callback, init)
-                opt, history, nit = outcome.opt, outcome.history, outcome.nit
-            else:
-                opt, history, nit = _continue(layout, w0, stages, run, callback)
-            others = []
-            if second is not None and opt.status != 3:
-                paths = [list(stages), second]
-                opt, history, nit, stages, others = _better(layout, w0, run, callback,
-                                                            (opt, history, nit), stages, second)
-                if others[0][0].status != 3 and _disagree(opt.fun, others[0][0].fun) \
-                        and list(THIRD_PATH) not in paths:
-                    # two paths, two basins: a third, gentler one (see THIRD_PATH)
-                    paths.append(list(THIRD_PATH))
-                    opt, history, nit, stages, more = _better(
-                        layout, w0, run, callback, (opt, history, nit), stages,
-                        list(THIRD_PATH), done=nit + sum(o[2] for o in others))
-                    others += more
-                if opt.status == Status.MAX_ITER and list(LAST_PATH) not in paths \
-                        and all(o[0].status != 3 for o in others):
-                    # the least J is no minimum: the paths crawled (see LAST_PATH)
-                    opt, history, nit, stages, more = _better(
-                        layout, w0, run, callback, (opt, history, nit), stages,
-                        list(LAST_PATH),
-                        done=nit + sum(o[2] for o in others))
-                    others += more
+            opt, history, nit, others = None, [float(f0)], 0, []
+            try:
+                if prep.hard is not None:
+                    if not prep.hard.soft_penalties:
+                        stages = []  # no penalty left for a continuation to scale
+                    outcome = _constrained(prep, w0, stages, run, callback, init)
+                    opt, history, nit = outcome.opt, outcome.history, outcome.nit
+                else:
+                    opt, history, nit = _continue(layout, w0, stages, run, callback)
+                if second is not None and opt.status != 3:
+                    paths = [list(stages), second]
+                    opt, history, nit, stages, others = _better(layout, w0, run, callback,
+                                                                (opt, history, nit), stages, second)
+                    if others[0][0].status != 3 and _disagree(opt.fun, others[0][0].fun) \
+                            and list(THIRD_PATH) not in paths:
+                        # two paths, two basins: a third, gentler one (see THIRD_PATH)
+                        paths.append(list(THIRD_PATH))
+                        opt, history, nit, stages, more = _better(
+                            layout, w0, run, callback, (opt, history, nit), stages,
+                            list(THIRD_PATH), done=nit + sum(o[2] for o in others))
+                        others += more
+                    if opt.status == Status.MAX_ITER and list(LAST_PATH) not in paths \
+                            and all(o[0].status != 3 for o in others):
+                        # the least J is no minimum: the paths crawled (see LAST_PATH)
+                        opt, history, nit, stages, more = _better(
+                            layout, w0, run, callback, (opt, history, nit), stages,
+                            list(LAST_PATH),
+                            done=nit + sum(o[2] for o in others))
+                        others += more
+            except KeyboardInterrupt:
+                # a stop between two optimiser runs (an evaluation of a path's
+                # start, or between its stages; a lock-step batch's stop lands
+                # at any member's next sweep): the best path so far, stopped
+                if prep.hard is not None:
+                    raise
+                opt = _stopped(opt, w0, f0)
             w = opt.x
             status, success, message = Status(opt.status), bool(opt.success), str(opt.message)
             cause = opt.cause
@@ -284,7 +292,12 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
 
         hook, layout.node_terms = layout.node_terms, None  # J of section 2, as reported
         try:
-            ev = layout.evaluate(w, gradient=True)
+            try:
+                ev = layout.evaluate(w, gradient=True)
+            except KeyboardInterrupt:  # a stop at this last sweep: the results, stopped
+                ev = layout.evaluate(w, gradient=True)
+                status, success, message = method_outcome("interrupted")
+                cause = "interrupted"
         finally:
             layout.node_terms = hook
         failure = ev.failure
@@ -439,6 +452,17 @@ def _disagree(a: float, b: float) -> bool:
     """Two J that are not one minimum: apart by more than :data:`DISAGREE`."""
     return bool(np.isfinite(a) and np.isfinite(b)
                 and abs(a - b) > DISAGREE * max(abs(a), abs(b), 1.0))
+
+
+def _stopped(opt, w0: np.ndarray, f0: float):
+    """The optimiser result kept so far (or the start, before any), as an interrupted one."""
+    from .optimize.base import OptimizeResult
+
+    status, success, message = method_outcome("interrupted")
+    out = OptimizeResult(opt) if opt is not None else OptimizeResult(
+        x=w0, fun=float(f0), nit=0, gradient_norm=float("nan"))
+    out.update(status=status, success=success, message=message, cause="interrupted")
+    return out
 
 
 def _better(layout: Layout, w0: np.ndarray, run: dict, callback, best, stages, path,
