@@ -23,6 +23,17 @@ def join_key_path(base: str | None, rel: str | None) -> str:
     return base + rel if rel.startswith("[") else f"{base}.{rel}"
 
 
+def did_you_mean(word: str, choices) -> str:
+    """``" (did you mean 'x'?)"`` for the choice closest to ``word``, or ``""``.
+
+    The one suggestion rule of every "unknown name" message (a key, a name in
+    an expression, a function, a command-line choice).
+    """
+    import difflib  # only on the error path
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
 class MpdoptError(Exception):
     """Base class of every error mpdopt raises on purpose."""
 

@@ -18,9 +18,9 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import ProblemError, join_key_path
+from ..errors import ProblemError, did_you_mean, join_key_path
 from .matrices import show_value
-from .models import Problem, did_you_mean
+from .models import Problem
 from .overrides import apply_overrides
 
 if TYPE_CHECKING:

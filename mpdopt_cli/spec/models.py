@@ -21,7 +21,7 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, PlainValidato
 
 from ..choices import (BACKEND_NAMES, LINE_SEARCH_NAMES, METHOD_NAMES, RESERVED_NAMES,
                        STOP_NAMES)
-from ..errors import ProblemError
+from ..errors import ProblemError, did_you_mean
 from .expr import _EXPR_SCHEMA, _NUMBER_SCHEMA, Expr, _check_expr
 from .matrices import is_number, normalize_matrix_spec, show_value
 from .mpc import Mpc
@@ -463,13 +463,6 @@ def _known(name: str, names: list[str], kind: str, path: str) -> None:
                            f"known: {', '.join(names) or 'none'}", path=path)
 
 
-def did_you_mean(word: str, choices: Any) -> str:
-    """``" (did you mean 'x'?)"`` for the closest choice, or ``""``."""
-    import difflib
-    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else ""
-
-
 def check_identifier(name: str, path: str) -> None:
     """Raise when a declared name is not an identifier or is reserved."""
     import keyword
@@ -477,13 +470,9 @@ def check_identifier(name: str, path: str) -> None:
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
         raise ProblemError(f"'{name}' is not an identifier: use letters, digits and _, "
                            "not starting with a digit", path=path)
-    if name in RESERVED or keyword.iskeyword(name):
+    if name in RESERVED_NAMES or keyword.iskeyword(name):
         raise ProblemError(f"'{name}' is reserved (the time, a constant, a function or a "
                            "Python keyword); choose another name", path=path)
-
-
-#: Names an expression already gives a meaning to.
-RESERVED = RESERVED_NAMES
 
 
 def check_problem(problem: Problem) -> None:

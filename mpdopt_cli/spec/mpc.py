@@ -86,7 +86,7 @@ class Mpc(_Table):
 
 
 def _unknown(kind: str, name: str, names: list[str], path: str, file: str | None) -> ProblemError:
-    from .models import did_you_mean
+    from ..errors import did_you_mean
     return ProblemError(f"unknown {kind} '{name}'{did_you_mean(name, names)}; the {kind}s "
                         f"are: {', '.join(names) or 'none'}", file=file, path=path)
 

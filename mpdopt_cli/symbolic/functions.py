@@ -4,7 +4,8 @@ This table is the whole vocabulary of the expression language besides the
 names a problem declares (states, controls, parameters and ``t``): the parser
 (:mod:`mpdopt_cli.symbolic.parse`) looks every call up here and refuses
 anything else, and the problem-file layer refuses to let a declared name
-shadow one of these (:data:`RESERVED`).
+shadow one of these (:data:`mpdopt_cli.choices.RESERVED_NAMES`, which
+lists the same names without importing sympy).
 """
 
 from __future__ import annotations
@@ -122,6 +123,3 @@ CONSTANTS: dict[str, sp.Expr] = {
     "pi": sp.pi,
     "E": sp.E,
 }
-
-#: Names a problem may not declare for a state, control or parameter.
-RESERVED: frozenset[str] = frozenset(FUNCTIONS) | frozenset(CONSTANTS)

@@ -19,7 +19,6 @@ would create are too large.
 from __future__ import annotations
 
 import ast
-import difflib
 import math
 import numbers
 import warnings
@@ -27,7 +26,7 @@ from collections.abc import Callable, Mapping
 
 import sympy as sp
 
-from ..errors import ProblemError
+from ..errors import ProblemError, did_you_mean
 from .functions import CONSTANTS, FUNCTIONS
 
 __all__ = ["parse_expression", "free_names", "tree_size", "MAX_LENGTH", "MAX_DEPTH",
@@ -288,11 +287,6 @@ def _log10_size(expr: sp.Expr) -> float:
     return 0.0
 
 
-def _did_you_mean(name: str, candidates) -> str:
-    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else ""
-
-
 def _short_list(items, limit: int = 20) -> str:
     items = list(items)
     text = ", ".join(items[:limit])
@@ -374,7 +368,7 @@ class _Builder:
             return CONSTANTS[name], True
         if name in FUNCTIONS:
             raise self.fail(f"'{name}' is a function; call it, e.g. '{name}(x)'", node)
-        hint = _did_you_mean(name, [*self.names, *FUNCTIONS, *CONSTANTS])
+        hint = did_you_mean(name, [*self.names, *FUNCTIONS, *CONSTANTS])
         if not hint:
             declared = (f"the names {_short_list(self.names)}" if self.names
                         else "no declared names")
@@ -449,7 +443,7 @@ class _Builder:
         if name not in FUNCTIONS:
             if name in self.names or name in CONSTANTS:
                 raise self.fail(f"'{name}' is not a function; the functions are {allowed}", node)
-            hint = _did_you_mean(name, FUNCTIONS) or f"; the functions are {allowed}"
+            hint = did_you_mean(name, FUNCTIONS) or f"; the functions are {allowed}"
             raise self._fail(f"unknown function '{name}'{hint}")
         for keyword in node.keywords:
             if keyword.arg is None:

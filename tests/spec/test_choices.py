@@ -59,8 +59,7 @@ def test_batch_refuses_an_unknown_choice_before_any_run(tmp_path, option):
 
 
 def test_reserved_names_are_the_expression_vocabulary():
-    from mpdopt_cli.spec.models import RESERVED
     from mpdopt_cli.symbolic.functions import CONSTANTS, FUNCTIONS
     assert choices.FUNCTION_NAMES == tuple(FUNCTIONS)
     assert choices.CONSTANT_NAMES == tuple(CONSTANTS)
-    assert RESERVED == {"t"} | set(FUNCTIONS) | set(CONSTANTS)
+    assert choices.RESERVED_NAMES == {"t"} | set(FUNCTIONS) | set(CONSTANTS)

@@ -10,7 +10,8 @@ import pytest
 import sympy as sp
 
 from mpdopt_cli.errors import ProblemError
-from mpdopt_cli.symbolic.functions import CONSTANTS, FUNCTIONS, RESERVED, RealAbs
+from mpdopt_cli.choices import RESERVED_NAMES
+from mpdopt_cli.symbolic.functions import CONSTANTS, FUNCTIONS, RealAbs
 from mpdopt_cli.symbolic.parse import MAX_DEPTH, MAX_LENGTH, free_names, parse_expression
 
 x, y, theta, t = sp.symbols("x y theta t", real=True)
@@ -88,7 +89,7 @@ def test_vocabulary_tables():
                               "sinh", "cosh", "tanh", "exp", "log", "sqrt", "abs"}
     assert FUNCTIONS["atan2"][1] == 2
     assert CONSTANTS == {"pi": sp.pi, "E": sp.E}
-    assert RESERVED == set(FUNCTIONS) | {"pi", "E"}
+    assert RESERVED_NAMES == set(FUNCTIONS) | {"pi", "E", "t"}
 
 
 # -- numbers given directly ----------------------------------------------------
