@@ -86,13 +86,8 @@ def _runs(file: Path, overrides: list[str], seeds: list[int], backend: str | Non
     """Every seed's loop, in local processes or on a Dask cluster."""
     args = [(str(Path(file).absolute()), list(overrides), s, backend, max_iter) for s in seeds]
     if dask is not None:
-        from .batch_runner import import_dask
-        distributed = import_dask()
-        try:
-            client = distributed.Client(dask, timeout="20s")
-        except (OSError, ValueError) as exc:
-            raise ProblemError(f"cannot reach the Dask scheduler at '{dask}': {exc}",
-                               path="--dask") from exc
+        from .batch_runner import connect
+        client = connect(dask)[1]
         try:
             futures = [client.submit(_run_seed, *a, pure=False) for a in args]
             try:

@@ -489,12 +489,7 @@ def run_dask(specs: Sequence[RunSpec], options: RunOptions, address: str,
     Every worker must see the problem files and ``DIR`` at the same absolute
     paths (a shared file system) and have mpdopt installed.
     """
-    dask = import_dask()
-    try:
-        client = dask.Client(address, timeout="20s")
-    except (OSError, ValueError) as exc:
-        raise ProblemError(f"cannot reach the Dask scheduler at '{address}': {exc}",
-                           path="--dask") from exc
+    dask, client = connect(address)
     try:
         futures = client.map(run_one, list(specs), options=options, pure=False)
         index = {f: k for k, f in enumerate(futures)}
@@ -502,6 +497,25 @@ def run_dask(specs: Sequence[RunSpec], options: RunOptions, address: str,
                         cancel=lambda: client.cancel(futures))
     finally:
         client.close()
+
+
+def connect(address: str):
+    """``(dask.distributed, client)`` of the scheduler at ``address`` (``--dask``).
+
+    The one place both ``mpdopt batch --dask`` and ``mpdopt mpc --runs N
+    --dask`` reach a cluster; the caller closes the client.
+
+    Raises
+    ------
+    ProblemError
+        Dask is not installed, or no scheduler answers at ``address`` within 20 s.
+    """
+    dask = import_dask()
+    try:
+        return dask, dask.Client(address, timeout="20s")
+    except (OSError, ValueError) as exc:
+        raise ProblemError(f"cannot reach the Dask scheduler at '{address}': {exc}",
+                           path="--dask") from exc
 
 
 def import_dask():
