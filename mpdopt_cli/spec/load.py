@@ -488,17 +488,31 @@ def problem_json_schema() -> dict[str, Any]:
     return {"$schema": SCHEMA_DIALECT, "title": "mpdopt problem file", **schema}
 
 
-def keys_table_markdown() -> str:
-    """A markdown table of every key: key path, type, default and description."""
+def keys_table_markdown(select=None) -> str:
+    """A markdown table of the problem file's keys: key path, type, default and description.
+
+    Parameters
+    ----------
+    select : callable, optional
+        ``select(path) -> bool`` on a key path such as ``"phases[].guard"``:
+        the rows kept (default: every key).  ``docs/format.md`` draws each
+        section's table with one.
+    """
     rows = ["| key | type | default | description |", "|---|---|---|---|"]
-    _rows(Problem, "", rows)
+    _rows(Problem, "", rows, select or (lambda path: True))
     return "\n".join(rows) + "\n"
 
 
-def _rows(model: type[BaseModel], prefix: str, rows: list[str]) -> None:
+def _rows(model: type[BaseModel], prefix: str, rows: list[str], select) -> None:
     import typing
     for name, field in model.model_fields.items():
         path = prefix + name
+        sub = find_model(field.annotation)
+        many = sub is not None and typing.get_origin(field.annotation) is list
+        if not select(path):
+            if sub is not None:
+                _rows(sub, f"{path}[]." if many else f"{path}.", rows, select)
+            continue
         kind = type_name(field.annotation, field.metadata)
         if field.is_required():
             default = "required"
@@ -507,10 +521,8 @@ def _rows(model: type[BaseModel], prefix: str, rows: list[str]) -> None:
             default = "" if isinstance(value, BaseModel) else f"`{_toml(value)}`"
         text = (field.description or "").replace("|", "\\|")
         rows.append(f"| `{path}` | {kind.replace('|', chr(92) + '|')} | {default} | {text} |")
-        sub = find_model(field.annotation)
         if sub is not None:
-            many = typing.get_origin(field.annotation) is list
-            _rows(sub, f"{path}[]." if many else f"{path}.", rows)
+            _rows(sub, f"{path}[]." if many else f"{path}.", rows, select)
 
 
 def _toml(value: Any) -> str:
