@@ -1,6 +1,6 @@
 """The terminal edge: the rich console, live progress and the one error boundary.
 
-Exit codes (section 3 of the contract): 0 converged, 1 solver failure or not
+Exit codes (docs/format.md §3): 0 converged, 1 solver failure or not
 converged, 2 bad input, 130 interrupted.
 """
 

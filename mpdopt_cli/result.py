@@ -2,7 +2,7 @@
 
 A :class:`Result` carries everything the reporters need: the optimiser's
 outcome (``success``, ``message``, ``nit``, ``cost_history``) and the optimal
-trajectory on the node grid of section 3 of the contract (one row per node of
+trajectory on the node grid of docs/format.md §3 (one row per node of
 every phase, so a switch time appears twice).
 """
 
@@ -89,7 +89,7 @@ class Result:
     x : ndarray, shape (K, n)
         The user's states at the nodes.
     u : ndarray, shape (K, m)
-        Controls on each row, as section 3 of the contract lays them out.
+        Controls on each row, as docs/format.md §3 lays them out.
     v : ndarray, shape (K, m) or None
         Control rates with smoothing on, else None.
     w : ndarray
@@ -168,7 +168,7 @@ class Result:
                 "point": [p.point_cost for p in self.phases]}
 
     def summary(self) -> dict[str, Any]:
-        """The content of ``summary.json`` (section 3 of the contract)."""
+        """The content of ``summary.json`` (docs/format.md §3)."""
         return {
             "problem": self.problem,
             "cost": float(self.cost),

@@ -1,6 +1,6 @@
 """The work of ``mpdopt mpc FILE``: the problem as a controller against its simulated plant.
 
-Exit codes (section 8 of the contract): 0 the loop ran to its end, 1 the
+Exit codes (docs/format.md §8): 0 the loop ran to its end, 1 the
 plant blew up or a sample's solve failed (results written), 2 bad input,
 130 interrupted (the partial loop written).  The command and its options are
 in :mod:`.mpc`, which imports this module when the command runs.

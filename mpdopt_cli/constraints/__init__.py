@@ -1,4 +1,4 @@
-"""Hard constraints (section 6 of the contract): state bounds, path constraints and
+"""Hard constraints (docs/format.md §6): state bounds, path constraints and
 exact point constraints, enforced by an augmented Lagrangian around every method.
 
 :class:`HardConstraints` is what a prepared problem holds: the constraints

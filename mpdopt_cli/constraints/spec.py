@@ -1,4 +1,4 @@
-"""The hard constraints of a problem file, lowered to sympy (section 6 of the contract).
+"""The hard constraints of a problem file, lowered to sympy (docs/format.md §6).
 
 Every constraint is a scalar g(x, u, p, t) of the MODEL's symbols with the
 bounds ``lower <= g <= upper`` (equal bounds: an equality) on a set of nodes
@@ -17,7 +17,7 @@ Expressions go through the whitelisted parser
 (:func:`~mpdopt_cli.symbolic.parse.parse_expression`), never ``sympify``.
 With smoothing the controls are states of the model (the same sympy
 symbols), so a constraint on a control is one on the control state at the
-node, as the contract says.
+node, as docs/format.md §6 says.
 """
 
 from __future__ import annotations

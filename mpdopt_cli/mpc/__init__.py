@@ -6,7 +6,7 @@
 
 :mod:`.plant` simulates the true system, :mod:`.controller` re-plans every
 sample, :mod:`.loop` closes the loop and replays the first plan open loop,
-:mod:`.report` writes the results folder (section 8 of the contract).
+:mod:`.report` writes the results folder (docs/format.md §8).
 """
 
 from .loop import run_mpc

@@ -9,7 +9,7 @@ interval between control updates is one smooth initial-value problem.
 * ``integrator = "dop853"``: scipy's ``solve_ivp`` (DOP853, rtol 1e-9,
   atol 1e-12) on each interval.
 * ``integrator = "rk4"``: one classical RK4 step per step of the model's
-  grid, the map of section 2 of the contract; with no mismatch the plant
+  grid, the map of docs/format.md §2; with no mismatch the plant
   then is the model, step for step.
 
 A guarded phase (section 7) ends where its guard g(x, t) falls to zero:
@@ -35,7 +35,7 @@ from ..backends.base import RK4_C, RK4_W
 from ..errors import SolverError
 from ..spec.mpc import plant_values
 
-#: solve_ivp's tolerances for the plant (section 8 of the contract).
+#: solve_ivp's tolerances for the plant (docs/format.md §8).
 RTOL, ATOL = 1e-9, 1e-12
 _A = (0.0, 0.5, 0.5, 1.0)
 

@@ -1,4 +1,4 @@
-"""The results folder of a closed loop (section 8 of the contract).
+"""The results folder of a closed loop (docs/format.md §8).
 
 ``closed_loop.csv``, ``closed_loop_states.png``, ``closed_loop_controls.png``,
 ``solve_times.png``, ``animation.gif`` of the closed loop when the problem

@@ -2,8 +2,8 @@
 
 ``success``, ``status``, ``message`` as for a solve (status 0 the loop ran to
 its end, 1 the plant blew up or a solve failed, 3 interrupted), the per-sample
-records of ``closed_loop.csv`` and the numbers of ``summary.json`` (section 8
-of the contract).
+records of ``closed_loop.csv`` and the numbers of ``summary.json`` (docs/format.md
+§8).
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ class MpcResult:
                 "p95": float(np.percentile(s, 95)), "max": float(s.max())}
 
     def summary(self) -> dict[str, Any]:
-        """The content of ``summary.json`` (section 8 of the contract)."""
+        """The content of ``summary.json`` (docs/format.md §8)."""
         return {
             "problem": self.problem,
             "converged": bool(self.success),

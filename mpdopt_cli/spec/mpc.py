@@ -190,7 +190,7 @@ def _check_decided(problem: Any, mpc: Mpc) -> None:
 
 
 def _check_grid(problem: Any, mpc: Mpc) -> None:
-    """Ts against the step grids and phase boundaries (section 8 of the contract)."""
+    """Ts against the step grids and phase boundaries (docs/format.md §8)."""
     file = problem.source
     Ts = mpc.sample_time
     durations = [ph.duration for ph in problem.phases]

@@ -9,7 +9,7 @@ through the whitelisted parser and assembles, for each phase i,
 * the running cost L_i = ½ xᵀQx x + ½ uᵀQu u + running,
 * the point cost Φ_i = ½ fᵀQ f + terminal at the phase's end.
 
-Control smoothing (section 2 of the contract; the source paper's eqs. 26-31)
+Control smoothing (docs/format.md §2; the MPDopt paper's eqs. 26-31)
 is applied here, so nothing downstream knows about it: the state becomes
 x̄ = [x; u], the decision variable is the rate v = du/dt, dx̄/dt = [f(x, u, t); v]
 and L̄ = L + ½ vᵀQv v.  A point constraint then sees u as a state.
