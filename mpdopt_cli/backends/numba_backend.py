@@ -29,93 +29,100 @@ from ..cache import import_source
 from ..symbolic.codegen import source_hash
 from ..symbolic.compile import adjoint_source
 from .base import Backend, node_seeds, node_time_adjoints, node_time_grid, packed_evaluation
+from .tableau import RK4, ButcherTableau
+from .templates import render
 
-_KERNELS = '''
+#: The kernels of one phase body, a template (:func:`.templates.render`): ``__I__``
+#: the body, ``__STEP__`` its tape-free RK4 step (:func:`rk4_step`), the two
+#: adjoint kernels (:func:`backward_source`) and RK4's fragments
+#: (:meth:`.tableau.ButcherTableau.fragments`); n and m become literals.
+_KERNELS = """
 @njit(cache=True, error_model="numpy", inner=True)
-def forward_nt_{i}(x0, U, p, t0, h, X):
-    # The same arithmetic as forward_{i}, keeping no stage tape (cost only).
+def forward_nt___I__(x0, U, p, t0, h, X):
+    # The same arithmetic as forward___I__, keeping no stage tape (cost only).
     N = U.shape[0]
-    n = {n}
+    n = X.shape[1]
     xs = np.empty(n, X.dtype)
-    ks = np.empty((4, n), X.dtype)
+    ks = np.empty((__STAGES__, n), X.dtype)
     for j in range(n):
         X[0, j] = x0[j]
     q = 0.0 * X[0, 0]
     for k in range(N):
         t = t0 + k * h
         u = U[k]
-{step}
+        __STEP__
     return q
 
 
 @njit(cache=True, error_model="numpy")
-def forward_{i}(x0, U, p, t0, h, X, S, K, Ls):
+def forward___I__(x0, U, p, t0, h, X, S, K, Ls):
     N = U.shape[0]
-    n = {n}
+    n = X.shape[1]
     for j in range(n):
         X[0, j] = x0[j]
     q = 0.0 * X[0, 0]  # the dtype of the tape: float, or complex for H·p
     for k in range(N):
         t = t0 + k * h
         u = U[k]
-        for s in range(4):
+        for s in range(__STAGES__):
             if s == 0:
                 for j in range(n):
                     S[k, 0, j] = X[k, j]
             else:
-                a = 1.0 if s == 3 else 0.5
+                a = __A__
                 for j in range(n):
                     S[k, s, j] = X[k, j] + a * h * K[k, s - 1, j]
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-            Ls[k, s] = rhs_{i}(S[k, s], u, p, t + c * h, K[k, s])
+            c = __C__
+            Ls[k, s] = rhs___I__(S[k, s], u, p, t + c * h, K[k, s])
         for j in range(n):
-            X[k + 1, j] = X[k, j] + h / 6.0 * (K[k, 0, j] + 2.0 * K[k, 1, j]
-                                              + 2.0 * K[k, 2, j] + K[k, 3, j])
-        q += h / 6.0 * (Ls[k, 0] + 2.0 * Ls[k, 1] + 2.0 * Ls[k, 2] + Ls[k, 3])
+            X[k + 1, j] = X[k, j] + h / __DEN__ * (__KSUM__)
+        q += h / __DEN__ * (__LSUM__)
     return q
 
 
 @njit(cache=True, error_model="numpy")
-def backward_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad):
-    n = {n}
-    m = {m}
+def backward___I__(S, K, Ls, U, p, t0, h, lam, gU, tgrad):
+    n = lam.shape[0]
+    m = U.shape[1]
     dt = lam.dtype
-    return backward_ws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad,
+    return backward_ws___I__(S, K, Ls, U, p, t0, h, lam, gU, tgrad,
                            np.empty(p.shape[0] + n + 1, dt),
-                           np.empty(m, dt), np.empty((4, n), dt), np.empty(n, dt),
+                           np.empty(m, dt), np.empty((__STAGES__, n), dt), np.empty(n, dt),
                            np.empty(n, dt))
 
 
-{backward_ws}
+__BACKWARDWS__
 
 @njit(cache=True, error_model="numpy")
-def backward_seed_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, seed):
-    # backward_{i} with node-term seeds: seed (N+1, n), ∂c/∂x_k added to λ_k
+def backward_seed___I__(S, K, Ls, U, p, t0, h, lam, gU, tgrad, seed):
+    # backward___I__ with node-term seeds: seed (N+1, n), ∂c/∂x_k added to λ_k
     # as the sweep reaches node k (node N's before step N - 1, node 0's last).
-    n = {n}
-    m = {m}
+    n = lam.shape[0]
+    m = U.shape[1]
     dt = lam.dtype
-    return backward_seedws_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad,
+    return backward_seedws___I__(S, K, Ls, U, p, t0, h, lam, gU, tgrad,
                                np.empty(p.shape[0] + n + 1, dt),
-                               np.empty(m, dt), np.empty((4, n), dt), np.empty(n, dt),
+                               np.empty(m, dt), np.empty((__STAGES__, n), dt), np.empty(n, dt),
                                np.empty(n, dt), seed)
 
 
-{backward_seedws}'''
+__BACKWARDSEEDWS__"""
 
-#: The adjoint of one phase's steps (``backward_ws_{i}``); formatted plain and with
-#: node-term seeds (``backward_seedws_{i}``).
-_BACKWARD_WS = '''
+#: The adjoint of one phase's steps (``backward_ws___I__``), a template like
+#: ``_KERNELS``; rendered plain and with node-term seeds (``backward_seedws___I__``:
+#: ``__SEEDARG__`` the extra argument, ``__SEEDSTEP__`` and ``__SEEDEND__``
+#: where the seeds enter).
+_BACKWARD_WS = """
 @njit(cache=True, error_model="numpy", inner=True)
-def {name}_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new{seed_arg}):
-    # backward_{i} with its work arrays passed in (callers that run it one
+def __KERNEL__(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new__SEEDARG__):
+    # backward___I__ with its work arrays passed in (callers that run it one
     # step at a time allocate them once).  Each stage's adjoint is one
-    # vector-Jacobian product, vjp_{i} of wᵀf + c L with the weights
+    # vector-Jacobian product, vjp___I__ of wᵀf + c L with the weights
     # w = k̄_s, c = l̄_s after p in pw.  tgrad: also the adjoints of h and
     # of the phase's start (hbar, sbar; else returned as 0).
     N = U.shape[0]
-    n = {n}
-    m = {m}
+    n = lam.shape[0]
+    m = U.shape[1]
     npar = p.shape[0]
     for j in range(npar):
         pw[j] = p[j]
@@ -123,32 +130,33 @@ def {name}_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new{
     sbar = 0.0 * lam[0]
     for k in range(N - 1, -1, -1):
         u = U[k]
-{seed_step}        for s in range(4):
-            w = 1.0 if (s == 0 or s == 3) else 2.0
+        __SEEDSTEP__
+        for s in range(__STAGES__):
+            w = __W__
             for j in range(n):
-                kbar[s, j] = w / 6.0 * h * lam[j]
+                kbar[s, j] = w / __DEN__ * h * lam[j]
             if tgrad:
                 acc = Ls[k, s]
                 for j in range(n):
                     acc += K[k, s, j] * lam[j]
-                hbar += w / 6.0 * acc
+                hbar += w / __DEN__ * acc
         for j in range(n):
             lam_new[j] = lam[j]
         for r in range(m):
             gU[k, r] = 0.0 * lam[0]
-        for s in range(3, -1, -1):
-            w = 1.0 if (s == 0 or s == 3) else 2.0
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+        for s in range(__LAST__, -1, -1):
+            w = __W__
+            c = __C__
             for j in range(n):
                 pw[npar + j] = kbar[s, j]
-            pw[npar + n] = w / 6.0 * h
-            tb = vjp_{i}(S[k, s], u, pw, t0 + (k + c) * h, Xb, gk)
+            pw[npar + n] = w / __DEN__ * h
+            tb = vjp___I__(S[k, s], u, pw, t0 + (k + c) * h, Xb, gk)
             for c2 in range(m):
                 gU[k, c2] += gk[c2]
             for j in range(n):
                 lam_new[j] += Xb[j]
             if s > 0:
-                a = 1.0 if s == 3 else 0.5
+                a = __A__
                 for j in range(n):
                     kbar[s - 1, j] += a * h * Xb[j]
             if tgrad:
@@ -159,39 +167,54 @@ def {name}_{i}(S, K, Ls, U, p, t0, h, lam, gU, tgrad, pw, gk, kbar, Xb, lam_new{
                         hbar += a * K[k, s - 1, j] * Xb[j]
         for j in range(n):
             lam[j] = lam_new[j]
-{seed_end}    return hbar, sbar
-'''
+    __SEEDEND__
+    return hbar, sbar
+"""
 
 
-def backward_source(i: int, n: int, m: int) -> dict:
-    """The two adjoint kernels of body ``i``, as fields of ``_KERNELS``."""
-    plain = _BACKWARD_WS.format(i=i, n=n, m=m, name="backward_ws", seed_arg="", seed_step="",
-                                seed_end="")
-    seeded = _BACKWARD_WS.format(
-        i=i, n=n, m=m, name="backward_seedws", seed_arg=", seed",
-        seed_step="        for j in range(n):\n            lam[j] += seed[k + 1, j]\n",
-        seed_end="    for j in range(n):\n        lam[j] += seed[0, j]\n")
-    return {"backward_ws": plain.strip("\n"), "backward_seedws": seeded.strip("\n")}
+def backward_source(i: int, n: int, m: int, tableau: ButcherTableau = RK4) -> dict:
+    """The two adjoint kernels of body ``i``, as the values of ``_KERNELS``'s placeholders."""
+    sizes = {"n": n, "m": m}
+    rk = tableau.fragments()
+    plain = render(_BACKWARD_WS, sizes, KERNEL=f"backward_ws_{i}", I=i, SEEDARG="",
+                   SEEDSTEP="", SEEDEND="", **rk)
+    seeded = render(_BACKWARD_WS, sizes, KERNEL=f"backward_seedws_{i}", I=i, SEEDARG=", seed",
+                    SEEDSTEP="for j in range(n):\n    lam[j] += seed[k + 1, j]",
+                    SEEDEND="for j in range(n):\n    lam[j] += seed[0, j]", **rk)
+    return {"BACKWARDWS": plain.strip("\n"), "BACKWARDSEEDWS": seeded.strip("\n")}
 
 
-def rk4_step(i: int, row: str, indent: int, u: str = "u") -> str:
+def kernels_source(i: int, n: int, m: int, tableau: ButcherTableau = RK4) -> str:
+    """``_KERNELS`` rendered for body ``i`` of a model with n states and m inputs."""
+    return render(_KERNELS, {"n": n, "m": m}, I=i, STEP=rk4_step(i, "k", 0, tableau=tableau),
+                  KSUM=tableau.weighted_sum("K[k, {s}, j]", {2: "\n" + " " * 46}),
+                  LSUM=tableau.weighted_sum("Ls[k, {s}]"),
+                  **backward_source(i, n, m, tableau), **tableau.fragments())
+
+
+def rk4_step(i: int, row: str, indent: int, u: str = "u",
+             tableau: ButcherTableau = RK4) -> str:
     """Source of one RK4 step of phase i without a tape, X[row] → X[row + 1].
 
     With the input ``u`` held and the step's start time t, work arrays xs (n,), ks (4, n)
     and h, n in scope; adds the step's h/6 Σ w_s L_s to q.  Written into the
     cost-only forward sweep and, inline, into the ddp rollout (a call per step
     would not be inlined: the rollout ran 2x slower through one), so both
-    integrate with the same arithmetic.
+    integrate with the same arithmetic (``tableau``'s coefficients as literals).
     """
     x = f"X[{row}]"
     lines = [f"l0 = rhs_{i}({x}, {u}, p, t, ks[0])"]
-    for s, (a, c) in enumerate((("0.5", "0.5"), ("0.5", "0.5"), ("1.0", "1.0"))):
-        lines += ["for j in range(n):", f"    xs[j] = X[{row}, j] + {a} * h * ks[{s}, j]",
-                  f"l{s + 1} = rhs_{i}(xs, {u}, p, t + {c} * h, ks[{s + 1}])"]
+    for s in range(1, tableau.stages):
+        a, c = tableau.coupling[s], tableau.nodes[s]
+        lines += ["for j in range(n):", f"    xs[j] = X[{row}, j] + {a!r} * h * ks[{s - 1}, j]",
+                  f"l{s} = rhs_{i}(xs, {u}, p, t + {c!r} * h, ks[{s}])"]
+    den = repr(tableau.denominator)
     lines += ["for j in range(n):",
-              f"    X[{row} + 1, j] = X[{row}, j] + h / 6.0 * (ks[0, j] + 2.0 * ks[1, j]",
-              "                                      + 2.0 * ks[2, j] + ks[3, j])",
-              "q += h / 6.0 * (l0 + 2.0 * l1 + 2.0 * l2 + l3)"]
+              f"    X[{row} + 1, j] = X[{row}, j] + h / {den} * ("
+              + tableau.weighted_sum("ks[{s}, j]", {2: "\n" + " " * (indent + 38)}),
+              # the continuation line's indentation is written with it
+              "q += h / " + den + " * (" + tableau.weighted_sum("l{s}") + ")"]
+    lines[-2] += ")"
     return "\n".join(" " * indent + line for line in lines)
 
 
@@ -340,9 +363,7 @@ def module_source(model) -> str:
     funcs = decorate(model.sources["numba"] + "\n\n" + adjoint_source(model))
     bodies = phase_bodies(model)
     # n and m as literals: loops of known length unroll (2x faster on small n)
-    kernels = "".join(_KERNELS.format(i=j, n=model.n, m=model.m, step=rk4_step(j, "k", 8),
-                                      **backward_source(j, model.n, model.m))
-                      for j in sorted(set(bodies)))
+    kernels = "".join(kernels_source(j, model.n, model.m) for j in sorted(set(bodies)))
     return (_HEADER + "\n\n" + funcs + "\n" + kernels + "\n" + body_aliases(KERNEL_NAMES, bodies)
             + "\n\n" + _sweep_source(model))
 
