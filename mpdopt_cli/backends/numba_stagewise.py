@@ -57,7 +57,7 @@ from ..symbolic.codegen import source_hash
 from ..symbolic.compile import second_order_source
 from .numba_backend import body_aliases, phase_bodies, residual_offsets, rk4_step
 from .riccati import sized_riccati
-from .stage_kernels import CONGRUENCE, REAL, REFERENCE, RESET
+from .stage_kernels import congruence_source, real_source, reference_source, reset_source
 
 
 def _horizon_source(model) -> str:
@@ -178,22 +178,20 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
     # the Hessians' active blocks, as constants of the compiled code
     second += "".join(f"\nACT_{name.upper()} = np.array({idx!r}, dtype=np.int64)\n"
                       for name, idx in active.items())
-    size = dict(n=model.n, m=model.m, nth=nth)  # literals: loops of known length unroll
+    n, m = model.n, model.m  # literals of the kernels: loops of known length unroll
     # one kernel per phase body, aliased for the phases that repeat it (their
     # Hessians share the body's active blocks, so its congruences serve them)
     bodies = phase_bodies(model)
     own = sorted(set(bodies))
-    congruences = "".join(CONGRUENCE.format(name=name, upper=name.upper(),
-                                            na=len(active[name]), nv=model.n + nth + model.m)
+    congruences = "".join(congruence_source(name, len(active[name]), n + nth + m)
                           for j in own for name in (f"hess_{j}", f"point_hess_{j}"))
     congruences += body_aliases(["_congruence_hess", "_congruence_point_hess"], bodies)
-    phases = "".join(REFERENCE.format(i=j, **size) + REAL.format(i=j, **size) for j in own)
+    phases = "".join(reference_source(j, n, m, nth) + real_source(j, n, m, nth) for j in own)
     phases += "\n" + body_aliases(["stage_data", "stage_real"], bodies)
     # per reset (each its own R and curvature; a handful of lines each)
     for i in resets:
-        phases += CONGRUENCE.format(name=f"reset_hess_{i}", upper=f"RESET_HESS_{i}",
-                                    na=len(active[f"reset_hess_{i}"]), nv=model.n + nth + model.m)
-        phases += RESET.format(i=i, ip=i - 1, **size)
+        phases += congruence_source(f"reset_hess_{i}", len(active[f"reset_hess_{i}"]), n + nth + m)
+        phases += reset_source(i, n, m, nth)
     return (header + "\n\n" + second + "\n" + congruences + phases + "\n\n"
             + _horizon_source(model))
 

@@ -1,33 +1,73 @@
-"""Per-phase templates of the stagewise kernels (numba source, ``{i}`` the phase body).
+"""Per-phase templates of the stagewise kernels (numba source, ``__I__`` the phase body).
 
-:mod:`.numba_stagewise` formats them once per phase body of a model (the
+Each is a valid Python module text with named placeholders, rendered by
+:func:`.templates.render` (the ``*_source`` functions below):
+:mod:`.numba_stagewise` renders them once per phase body of a model (the
 phases with the same expressions share one, :attr:`CompiledModel.bodies`)
 into its generated module; the phase's index ``ip``, which places it on the
 horizon (its start time, its duration's row), is a run-time argument, and
-``{i}`` names only the body's functions that the kernel calls.  They sit
-beside the sweep module's phase functions (``forward_{i}``,
-``backward_ws_{i}``, ``jac_{i}``, ``point_grad_{i}``) and the symbolic second
-derivatives (``hess_{i}``, ``point_hess_{i}`` on their active blocks
-``ACT_HESS_{i}``, ``ACT_POINT_HESS_{i}``).
+``__I__`` names only the body's functions that the kernel calls.  They sit
+beside the sweep module's phase functions (``forward_i``, ``backward_ws_i``,
+``jac_i``, ``point_grad_i``) and the symbolic second derivatives
+(``hess_i``, ``point_hess_i`` on their active blocks ``ACT_HESS_i``,
+``ACT_POINT_HESS_i``).  The sizes n, m and nth (and a congruence's na, nv)
+become literals of the rendered source, RK4's coefficients come from
+:data:`.tableau.RK4` (:meth:`~.tableau.ButcherTableau.fragments`).
 
 ``REAL``
-    ``stage_real_{i}``: A, B, ∇²H and the duration terms of every step of
+    ``stage_real_i``: A, B, ∇²H and the duration terms of every step of
     phase ip in one real pass per step (what the method uses).
 ``REFERENCE``
-    ``stage_data_{i}``: the same from complex steps through one RK4 step and
+    ``stage_data_i``: the same from complex steps through one RK4 step and
     its adjoint per column (the tests' reference).
 ``CONGRUENCE``
-    ``_congruence_{name}``: out += D_aᵀ H D_a on the active block of the
-    Hessian ``{name}`` (formatted once per Hessian function of a body).
+    ``_congruence___NAME__``: out += D_aᵀ H D_a on the active block of the
+    Hessian ``__NAME__`` (rendered once per Hessian function of a body).
+``RESET``
+    ``reset_adjoint_i`` and ``reset_compose_i`` through the reset that starts
+    phase i.
 
 Only compiled code calls these (the horizon's kernels of the generated
 module), so they are compiled without a CPython wrapper (``inner=True``,
 :func:`~mpdopt_cli.backends._numba_env.njit`).
 """
 
-REFERENCE = '''
+from __future__ import annotations
+
+from .tableau import RK4, ButcherTableau
+from .templates import render
+
+
+def _stage_fragments(tableau: ButcherTableau) -> dict:
+    """RK4's fragments and the two stage sums of ``REAL``, as placeholder values."""
+    return dict(tableau.fragments(),
+                DKSUM=tableau.weighted_sum("dK[{s}, j, b]"),
+                KCSUM=tableau.weighted_sum("Kc[0, {s}, j]", {3: "\n" + " " * 26}))
+
+
+def reference_source(i: int, n: int, m: int, nth: int, tableau: ButcherTableau = RK4) -> str:
+    """``REFERENCE`` rendered for body ``i``."""
+    return render(REFERENCE, {"n": n, "m": m, "nth": nth}, I=i, **tableau.fragments())
+
+
+def real_source(i: int, n: int, m: int, nth: int, tableau: ButcherTableau = RK4) -> str:
+    """``REAL`` rendered for body ``i``."""
+    return render(REAL, {"n": n, "m": m, "nth": nth}, I=i, **_stage_fragments(tableau))
+
+
+def congruence_source(name: str, na: int, nv: int) -> str:
+    """``CONGRUENCE`` rendered for the Hessian function ``name`` (active block na, nv variables)."""
+    return render(CONGRUENCE, {"na": na, "nv": nv}, NAME=name, UPPER=name.upper())
+
+
+def reset_source(i: int, n: int, m: int, nth: int) -> str:
+    """``RESET`` rendered for the reset that starts phase ``i`` (> 0)."""
+    return render(RESET, {"n": n, "m": m, "nth": nth}, I=i, IP=i - 1)
+
+
+REFERENCE = """
 @njit(cache=True, error_model="numpy", inner=True)
-def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
+def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
     # phase durations; ts: the horizon's absolute start time; ip: the phase's index (a run-time input, so that the
     # phases sharing this body share its compiled code too).  nth: 0, or P when the durations are states of the
@@ -37,9 +77,9 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     # at the phase's nodes (the node terms of hard constraints; zeros without),
     # added to the adjoint at each node, so gu, λ and λᵀ∇²F include them.
     N = U.shape[0]
-    n = {n}
-    m = {m}
-    nth = {nth}  # a literal of the module: its branches fold
+    n = X.shape[1]
+    m = U.shape[1]
+    nth = A.shape[1] - n  # a literal of the module: its branches fold
     na = n + nth
     eps = 1e-30
     cdt = np.complex128
@@ -49,18 +89,18 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     xc = np.empty(n, cdt)
     uc = np.empty((1, m), cdt)
     Xc = np.empty((2, n), cdt)
-    S = np.empty((1, 4, n), cdt)
-    Kc = np.empty((1, 4, n), cdt)
-    Ls = np.empty((1, 4), cdt)
+    S = np.empty((1, __STAGES__, n), cdt)
+    Kc = np.empty((1, __STAGES__, n), cdt)
+    Ls = np.empty((1, __STAGES__), cdt)
     lamc = np.empty(n, cdt)
     gUc = np.empty((1, m), cdt)
     Phx = np.empty(n, cdt)
     Phu = np.empty(m, cdt)
     lam_new = np.empty(n)
-    # backward_ws_{i}'s work arrays, allocated once for all steps
+    # backward_ws___I__'s work arrays, allocated once for all steps
     w_pw = np.empty(p.shape[0] + n + 1, cdt)
     w_gk = np.empty(m, cdt)
-    w_kbar = np.empty((4, n), cdt)
+    w_kbar = np.empty((__STAGES__, n), cdt)
     w_Xb = np.empty(n, cdt)
     w_lam = np.empty(n, cdt)
     for k in range(N - 1, -1, -1):
@@ -84,7 +124,7 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
             hc = Tc[ip] / N
             tk = t0c + k * hc
             tec = t0c + Tc[ip]
-            forward_{i}(xc, uc, pc, tk, hc, Xc, S, Kc, Ls)
+            forward___I__(xc, uc, pc, tk, hc, Xc, S, Kc, Ls)
             for j in range(n):
                 col = Xc[1, j].imag / eps
                 if d < na:
@@ -97,10 +137,10 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                 gUc[0, r] = 0.0
             eb = 0.0 * Tc[0]
             if k == N - 1:
-                eb = point_grad_{i}(Xc[1], uc[0], pc, tec, Phx, Phu)
+                eb = point_grad___I__(Xc[1], uc[0], pc, tec, Phx, Phu)
                 for j in range(n):
                     lamc[j] += Phx[j]
-            hb, sb = backward_ws_{i}(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc, True, w_pw, w_gk,
+            hb, sb = backward_ws___I__(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc, True, w_pw, w_gk,
                                      w_kbar, w_Xb, w_lam)
             if k == N - 1:
                 for r in range(m):
@@ -132,14 +172,14 @@ def stage_data_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
             lam[j] = lam_new[j]
     for j in range(n):  # the start node's seed (the previous phase's end: the same state)
         lam[j] += seed[0, j]
-'''
-REAL = '''
+"""
+REAL = """
 @njit(cache=True, error_model="numpy", inner=True)
-def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
-    # stage_data_{i} in real arithmetic, from the symbolic second derivatives.
+def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
+    # stage_data___I__ in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
     # Per step: the RK4 stages forward with their Jacobians, carried as
-    # tangents D_s = dq_s/dv; the step's adjoint back (backward_{i}'s
+    # tangents D_s = dq_s/dv; the step's adjoint back (backward___I__'s
     # arithmetic on the stored Jacobians), which gives k̄_s, L̄_s (adjoints of
     # stage s's outputs) and z̄_s (of its input); then the Hessian of the step
     # Hamiltonian as a sum over its nonlinear nodes:
@@ -148,9 +188,9 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     # F = x + h/6 Σ w k, ℓ = h/6 Σ w L), each adding its adjoint-weighted
     # tangent to the T_i row and column.
     N = U.shape[0]
-    n = {n}
-    m = {m}
-    nth = {nth}  # a literal of the module: its branches fold
+    n = X.shape[1]
+    m = U.shape[1]
+    nth = A.shape[1] - n  # a literal of the module: its branches fold
     na = n + nth
     nv = na + m
     nq = n + m + 1
@@ -162,27 +202,27 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     te = t0 + T[ip]
     uc = np.empty((1, m))
     Xs = np.empty((2, n))
-    S = np.empty((1, 4, n))
-    Kc = np.empty((1, 4, n))
-    Ls = np.empty((1, 4))
+    S = np.empty((1, __STAGES__, n))
+    Kc = np.empty((1, __STAGES__, n))
+    Ls = np.empty((1, __STAGES__))
     lamc = np.empty(n)
     Phx = np.empty(n)
     Phu = np.empty(m)
-    fx = np.empty((4, n, n))
-    fu = np.empty((4, n, m))
-    ft = np.empty((4, n))
-    Lx = np.empty((4, n))
-    Lu = np.empty((4, m))
-    Lt = np.empty(4)
-    kbar = np.empty((4, n))
-    Xb = np.empty((4, n))
+    fx = np.empty((__STAGES__, n, n))
+    fu = np.empty((__STAGES__, n, m))
+    ft = np.empty((__STAGES__, n))
+    Lx = np.empty((__STAGES__, n))
+    Lu = np.empty((__STAGES__, m))
+    Lt = np.empty(__STAGES__)
+    kbar = np.empty((__STAGES__, n))
+    Xb = np.empty((__STAGES__, n))
     gk = np.empty(m)
-    dK = np.empty((4, n, nv))
-    Ds = np.zeros((4, nq, nv))
+    dK = np.empty((__STAGES__, n, nv))
+    Ds = np.zeros((__STAGES__, nq, nv))
     DF = np.zeros((nq, nv))
     for r in range(m):
         DF[n + r, na + r] = 1.0
-        for s in range(4):
+        for s in range(__STAGES__):
             Ds[s, n + r, na + r] = 1.0
     if nth > 0:  # the end time t0 + T_i
         for j in range(ip + 1):
@@ -199,9 +239,9 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
             uc[0, r] = U[k, r]
         u = uc[0]
         tk = t0 + k * h
-        forward_{i}(X[k], uc, p, tk, h, Xs, S, Kc, Ls)
-        for s in range(4):
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+        forward___I__(X[k], uc, p, tk, h, Xs, S, Kc, Ls)
+        for s in range(__STAGES__):
+            c = __C__
             D = Ds[s]
             for j in range(n):  # dz_s = dx + c (h dk_(s-1) + k_(s-1) dh)
                 for b in range(nv):
@@ -214,7 +254,7 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                 for j in range(ip):
                     D[n + m, n + j] = 1.0
                 D[n + m, n + ip] = (k + c) / N
-            Lt[s] = jac_{i}(S[0, s], u, p, tk + c * h, fx[s], fu[s], ft[s], Lx[s], Lu[s])
+            Lt[s] = jac___I__(S[0, s], u, p, tk + c * h, fx[s], fu[s], ft[s], Lx[s], Lu[s])
             for j in range(n):
                 for b in range(nv):
                     acc = ft[s, j] * D[n + m, b]
@@ -226,11 +266,10 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
         # dF = [I 0 0] + h/6 Σ w_s dk_s + (1/6) Σ w_s k_s dh: the step's A and B
         for j in range(n):
             for b in range(nv):
-                v = (1.0 if b == j else 0.0) + h / 6.0 * (
-                    dK[0, j, b] + 2.0 * dK[1, j, b] + 2.0 * dK[2, j, b] + dK[3, j, b])
+                v = (1.0 if b == j else 0.0) + h / __DEN__ * (
+                    __DKSUM__)
                 if nth > 0 and b == n + ip:
-                    v += (Kc[0, 0, j] + 2.0 * Kc[0, 1, j] + 2.0 * Kc[0, 2, j]
-                          + Kc[0, 3, j]) / (6.0 * N)
+                    v += (__KCSUM__) / (__DEN__ * N)
                 DF[j, b] = v
                 if b < na:
                     A[k, j, b] = v
@@ -242,27 +281,27 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
             gk[r] = 0.0
         eb = 0.0
         if k == N - 1:
-            eb = point_grad_{i}(Xs[1], u, p, te, Phx, Phu)
+            eb = point_grad___I__(Xs[1], u, p, te, Phx, Phu)
             for j in range(n):
                 lamc[j] += Phx[j]
             for r in range(m):
                 gk[r] = Phu[r]
-        # the adjoint of the step (backward_{i}); lamc is λ' = ∂/∂F
+        # the adjoint of the step (backward___I__); lamc is λ' = ∂/∂F
         hbar = 0.0
         sbar = 0.0
-        for s in range(4):
-            w = 1.0 if (s == 0 or s == 3) else 2.0
+        for s in range(__STAGES__):
+            w = __W__
             acc = Ls[0, s]
             for j in range(n):
                 acc += Kc[0, s, j] * lamc[j]
-                kbar[s, j] = w / 6.0 * h * lamc[j]
-            hbar += w / 6.0 * acc
+                kbar[s, j] = w / __DEN__ * h * lamc[j]
+            hbar += w / __DEN__ * acc
         for j in range(n):
             lam[j] = lamc[j]
-        for s in range(3, -1, -1):
-            w = 1.0 if (s == 0 or s == 3) else 2.0
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-            lb = w / 6.0 * h
+        for s in range(__LAST__, -1, -1):
+            w = __W__
+            c = __C__
+            lb = w / __DEN__ * h
             tb = Lt[s] * lb
             for j in range(n):
                 tb += ft[s, j] * kbar[s, j]
@@ -280,7 +319,7 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
             for j in range(n):
                 lam[j] += Xb[s, j]
             if s > 0:
-                a = 1.0 if s == 3 else 0.5
+                a = __A__
                 for j in range(n):
                     kbar[s - 1, j] += a * h * Xb[s, j]
                     hbar += a * Kc[0, s - 1, j] * Xb[s, j]
@@ -297,25 +336,25 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
         for a in range(nv):
             for b in range(nv):
                 Hk[a, b] = 0.0
-        for s in range(4):
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-            w = 1.0 if (s == 0 or s == 3) else 2.0
+        for s in range(__STAGES__):
+            c = __C__
+            w = __W__
             for j in range(n):
                 pw[npar + j] = kbar[s, j]
-            pw[npar + n] = w / 6.0 * h
-            if ACT_HESS_{i}.shape[0] > 0:
-                hess_{i}(S[0, s], u, pw, tk + c * h, Hs)
-                _congruence_hess_{i}(Hs, Ds[s], HD, Hk)
-        if k == N - 1 and ACT_POINT_HESS_{i}.shape[0] > 0:
-            point_hess_{i}(Xs[1], u, p, te, Hs)
-            _congruence_point_hess_{i}(Hs, DF, HD, Hk)
+            pw[npar + n] = w / __DEN__ * h
+            if ACT_HESS___I__.shape[0] > 0:
+                hess___I__(S[0, s], u, pw, tk + c * h, Hs)
+                _congruence_hess___I__(Hs, Ds[s], HD, Hk)
+        if k == N - 1 and ACT_POINT_HESS___I__.shape[0] > 0:
+            point_hess___I__(Xs[1], u, p, te, Hs)
+            _congruence_point_hess___I__(Hs, DF, HD, Hk)
         if nth > 0:
             # the products with h: tv = Σ_s>0 c_s z̄_sᵀdk_(s-1) + Σ_s w_s/6 (λ'ᵀdk_s + dL_s)
             for b in range(nv):
                 acc = 0.0
-                for s in range(4):
-                    c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-                    w = 1.0 if (s == 0 or s == 3) else 2.0
+                for s in range(__STAGES__):
+                    c = __C__
+                    w = __W__
                     dl = Lt[s] * Ds[s, n + m, b]
                     if b >= na:
                         dl += Lu[s, b - na]
@@ -323,7 +362,7 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                         dl += Lx[s, j] * Ds[s, j, b] + lamc[j] * dK[s, j, b]
                         if s > 0:
                             acc += c * Xb[s, j] * dK[s - 1, j, b]
-                    acc += w / 6.0 * dl
+                    acc += w / __DEN__ * dl
                 tv[b] = acc / N
             ci = n + ip
             for b in range(nv):
@@ -339,19 +378,19 @@ def stage_real_{i}(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
             gu[k, r] = gk[r]
     for j in range(n):  # the start node's seed (the previous phase's end: the same state)
         lam[j] += seed[0, j]
-'''
+"""
 
-CONGRUENCE = '''
+CONGRUENCE = """
 @njit(cache=True, error_model="numpy", inner=True)
-def _congruence_{name}(Hs, D, HD, out):
+def _congruence___NAME__(Hs, D, HD, out):
     # The upper triangle of out (nv, nv) += D_aᵀ Hs D_a, where Hs (na, na) is
-    # {name}'s Hessian on its active block, act (na,) the block's rows of
+    # __NAME__'s Hessian on its active block, act (na,) the block's rows of
     # D (nq, nv) and D_a = D[act]; zero entries skipped (tangents are sparse
     # too).  HD (>= na, nv) is work space.  The block and the sizes are
     # literals (the loops unroll).
-    act = ACT_{upper}
-    na = {na}
-    nv = {nv}
+    act = ACT___UPPER__
+    na = act.shape[0]
+    nv = D.shape[1]
     for a in range(na):
         for b in range(nv):
             HD[a, b] = 0.0
@@ -368,19 +407,19 @@ def _congruence_{name}(Hs, D, HD, out):
             if dv != 0.0:
                 for b in range(a, nv):
                     out[a, b] += dv * HD[r, b]
-'''
+"""
 
-# Through a reset x⁺ = R(x⁻, t_s) at the start of phase {i} (formatted once per
-# phase with a reset; {ip} = {i} - 1, the phase that the reset ends).  The
-# horizon's kernels call ``reset_adjoint_{i}`` after phase {i}'s stage kernel
-# (λ⁻ = R_xᵀλ⁺ enters phase {ip}'s step Hamiltonians, so their λᵀ∇²F is that of
-# λ⁺ᵀR∘F) and ``reset_compose_{i}`` after phase {ip}'s, on its last step k.
-RESET = '''
+# Through a reset x⁺ = R(x⁻, t_s) at the start of phase i (rendered once per
+# phase with a reset; ip = i - 1, the phase that the reset ends).  The
+# horizon's kernels call ``reset_adjoint_i`` after phase i's stage kernel
+# (λ⁻ = R_xᵀλ⁺ enters phase ip's step Hamiltonians, so their λᵀ∇²F is that of
+# λ⁺ᵀR∘F) and ``reset_compose_i`` after phase ip's, on its last step k.
+RESET = """
 @njit(cache=True, error_model="numpy", inner=True)
-def reset_adjoint_{i}(xm, u, p, tsw, lam, R, Rx, Rt, lamp):
+def reset_adjoint___I__(xm, u, p, tsw, lam, R, Rx, Rt, lamp):
     # R, R_x, R_t at (x⁻, t_s) into R, Rx, Rt; λ⁺ kept in lamp, lam ← R_xᵀλ⁺.
-    n = {n}
-    reset_{i}(xm, u, p, tsw, R, Rx, Rt)
+    n = xm.shape[0]
+    reset___I__(xm, u, p, tsw, R, Rx, Rt)
     for j in range(n):
         lamp[j] = lam[j]
     for j in range(n):
@@ -392,16 +431,16 @@ def reset_adjoint_{i}(xm, u, p, tsw, lam, R, Rx, Rt, lamp):
 
 
 @njit(cache=True, error_model="numpy", inner=True)
-def reset_compose_{i}(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre):
-    # Step k ends phase {ip}: its map becomes x⁺ = R(F_k(x, T, u), t_s(T)).
-    # A_k, B_k ← R_x [A_k B_k] (+ R_t on the duration columns of T_0..T_{ip},
-    # which t_s = ts + Σ_(j<={ip}) T_j moves); ∂H_k/∂T_j gains λ⁺ᵀR_t; ∇²H_k
+def reset_compose___I__(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre):
+    # Step k ends phase __IP__: its map becomes x⁺ = R(F_k(x, T, u), t_s(T)).
+    # A_k, B_k ← R_x [A_k B_k] (+ R_t on the duration columns of T_0..T___IP__,
+    # which t_s = ts + Σ_(j<=__IP__) T_j moves); ∂H_k/∂T_j gains λ⁺ᵀR_t; ∇²H_k
     # gains D_Fᵀ ∇²_q(λ⁺ᵀR) D_F with D_F = ∂(x⁻, u, t_s)/∂(x, T, u), the
     # step's own tangents before the reset (kept in Apre, Bpre for the node
     # terms at x⁻).
-    n = {n}
-    m = {m}
-    nth = {nth}
+    n = xm.shape[0]
+    m = u.shape[0]
+    nth = A.shape[1] - n
     na = n + nth
     nv = na + m
     nq = n + m + 1
@@ -426,18 +465,18 @@ def reset_compose_{i}(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre):
         g = 0.0
         for j in range(n):
             g += Rt[j] * lamp[j]
-        for jt in range({ip} + 1):
+        for jt in range(__IP__ + 1):
             for j in range(n):
                 A[k, j, n + jt] += Rt[j]
             gx[k, n + jt] += g
-    if ACT_RESET_HESS_{i}.shape[0] > 0:
+    if ACT_RESET_HESS___I__.shape[0] > 0:
         pw = np.empty(npar + n)
         for j in range(npar):
             pw[j] = p[j]
         for j in range(n):
             pw[npar + j] = lamp[j]
         Hs = np.empty((nq, nq))
-        reset_hess_{i}(xm, u, pw, tsw, Hs)
+        reset_hess___I__(xm, u, pw, tsw, Hs)
         D = np.zeros((nq, nv))
         for j in range(n):
             for b in range(na):
@@ -447,15 +486,15 @@ def reset_compose_{i}(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre):
         for r in range(m):
             D[n + r, na + r] = 1.0
         if nth > 0:
-            for jt in range({ip} + 1):
+            for jt in range(__IP__ + 1):
                 D[n + m, n + jt] = 1.0
         HD = np.empty((nq, nv))
         Hk = np.zeros((nv, nv))
-        _congruence_reset_hess_{i}(Hs, D, HD, Hk)
+        _congruence_reset_hess___I__(Hs, D, HD, Hk)
         for a in range(nv):
             H[k, a, a] += Hk[a, a]
             for b in range(a + 1, nv):
                 H[k, a, b] += Hk[a, b]
                 H[k, b, a] += Hk[a, b]
     return 0.0
-'''
+"""
