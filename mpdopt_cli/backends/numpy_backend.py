@@ -33,11 +33,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import (RK4_C, RK4_W, Backend, Evaluation, duration_gradient, failure_point,
-                   node_seeds, node_time_adjoints, node_time_grid)
+from .base import (Backend, Evaluation, duration_gradient, failure_point, node_seeds,
+                   node_time_adjoints, node_time_grid)
+from .tableau import RK4
 
-# Stage input X_s = x + A_s h k_{s-1}.
-_A = (0.0, 0.5, 0.5, 1.0)
+# RK4's coefficients as floats: the stage input X_s = x + A_s h k_{s-1} at
+# t + C_s h, the step x + h/D Σ W_s k_s (the arithmetic of every backend).
+_A, _C, _W, _D = RK4.coupling, RK4.nodes, RK4.weights, RK4.denominator
+_STAGES = RK4.stages
 
 
 def _phase_forward(ph, x_start, U, p, t_start, h):
@@ -56,9 +59,9 @@ def _phase_forward(ph, x_start, U, p, t_start, h):
     n = x_start.shape[1]
     dtype = np.result_type(x_start, U, h, p)
     X = np.empty((N + 1, B, n), dtype)
-    S = np.empty((N, 4, B, n), dtype)
-    K = np.empty((N, 4, B, n), dtype)
-    Ls = np.empty((N, 4, B), dtype)
+    S = np.empty((N, _STAGES, B, n), dtype)
+    K = np.empty((N, _STAGES, B, n), dtype)
+    Ls = np.empty((N, _STAGES, B), dtype)
     X[0] = x_start
     q = np.zeros(B, dtype)
     hh = h[:, None]
@@ -68,15 +71,15 @@ def _phase_forward(ph, x_start, U, p, t_start, h):
         xs = x
         acc = np.zeros_like(x)
         lacc = np.zeros(B, dtype)
-        for s in range(4):
+        for s in range(_STAGES):
             if s:
                 xs = x + _A[s] * hh * K[k, s - 1]
             S[k, s] = xs
-            K[k, s], Ls[k, s] = ph.rhs(xs, u, p, t + RK4_C[s] * h)
-            acc += RK4_W[s] * K[k, s]
-            lacc += RK4_W[s] * Ls[k, s]
-        X[k + 1] = x + hh / 6.0 * acc
-        q += h / 6.0 * lacc
+            K[k, s], Ls[k, s] = ph.rhs(xs, u, p, t + _C[s] * h)
+            acc += _W[s] * K[k, s]
+            lacc += _W[s] * Ls[k, s]
+        X[k + 1] = x + hh / _D * acc
+        q += h / _D * lacc
     return X, S, K, Ls, q
 
 
@@ -107,19 +110,19 @@ def _phase_backward(ph, S, K, Ls, U, p, t_start, h, lam, seed=None):
         if seed is not None:
             lam = lam + seed[k + 1]
         # x⁺ = x + h/6 Σ b_s k_s and q⁺ = q + h/6 Σ b_s l_s depend on h directly.
-        hbar += sum(RK4_W[s] / 6.0 * ((K[k, s] * lam).sum(-1) + Ls[k, s]) for s in range(4))
-        kbar = [RK4_W[s] / 6.0 * hh * lam for s in range(4)]
-        lbar = [RK4_W[s] / 6.0 * h for s in range(4)]
+        hbar += sum(_W[s] / _D * ((K[k, s] * lam).sum(-1) + Ls[k, s]) for s in range(_STAGES))
+        kbar = [_W[s] / _D * hh * lam for s in range(_STAGES)]
+        lbar = [_W[s] / _D * h for s in range(_STAGES)]
         lam_new = lam.copy()
         gu = np.zeros_like(gU[:, k])
-        for s in range(3, -1, -1):
-            ts = t_start + (k + RK4_C[s]) * h
+        for s in range(_STAGES - 1, -1, -1):
+            ts = t_start + (k + _C[s]) * h
             fx, fu, ft, Lx, Lu, Lt = ph.jac(S[k, s], u, p, ts)
             Xb = np.einsum("bij,bi->bj", fx, kbar[s]) + Lx * lbar[s][:, None]
             gu += np.einsum("bij,bi->bj", fu, kbar[s]) + Lu * lbar[s][:, None]
             tb = (ft * kbar[s]).sum(-1) + Lt * lbar[s]
             sbar += tb
-            hbar += (k + RK4_C[s]) * tb
+            hbar += (k + _C[s]) * tb
             lam_new += Xb
             if s:
                 kbar[s - 1] = kbar[s - 1] + _A[s] * hh * Xb
