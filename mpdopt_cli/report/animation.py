@@ -3,8 +3,11 @@
 The ``[output.animation]`` table gives each point as two expressions of the
 states, the parameters and ``t``.  They are parsed with the whitelisted
 parser (nothing from a file is executed), evaluated on every node, resampled
-to ``fps`` frames per second of simulated time and drawn with
-:class:`matplotlib.animation.FuncAnimation` into a GIF.
+to ``fps`` frames per second of simulated time and drawn into a GIF: the
+still parts (axes, grid, title, ground) once, then on each frame only the
+moving artists over that picture, each frame handed to pillow as it is
+drawn (matplotlib's animation writers would draw the whole figure twice a
+frame).
 
 What a GIF can cost is bounded whatever the file says: at most
 :data:`MAX_FRAMES` frames (a longer animation is resampled to that many,
@@ -16,8 +19,9 @@ cover).
 
 from __future__ import annotations
 
-import functools
 import math
+import os
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping
@@ -285,62 +289,55 @@ def _phase_at(result: Result, tf: float) -> str:
     return result.phases[-1].name if result.phases else ""
 
 
-def _freeze_background(fig: Figure, ax: Axes) -> None:
-    """Render the still parts once and paste that picture on every frame.
+def _backdrop(fig: Figure, ax: Axes) -> Any:
+    """Render the still parts once; the picture every frame starts from.
 
     The axes, ticks, grid, title and ground do not move; laying them out and
     drawing their text again on every frame would cost nearly all the
     rendering time, so the figure is laid out and drawn once, that picture
-    becomes the figure's backdrop and the still artists are hidden.
+    is kept (an Agg region) and the layout is frozen, so the moving artists
+    are placed in the same axes on every frame.
     """
     fig.canvas.draw()
     fig.set_layout_engine("none")
-    region = fig.canvas.copy_from_bbox(fig.bbox)
-    for artist in (fig.patch, ax.patch, ax.xaxis, ax.yaxis, ax.title,
-                   *ax.spines.values(), *ax.lines, *ax.texts):
-        artist.set_visible(False)
-    fig.add_artist(_drawing_classes()[0](region))
+    return fig.canvas.copy_from_bbox(fig.bbox)
 
 
-@functools.cache
-def _drawing_classes() -> tuple[type, type]:
-    """The backdrop artist and the GIF writer, built on first use (they subclass
-    matplotlib's classes)."""
-    from matplotlib.animation import PillowWriter
-    from matplotlib.artist import Artist
-    from PIL import Image
+class _GifFrames:
+    """Frames of a GIF, each mapped onto the first frame's palette as it comes.
 
-    class _Backdrop(Artist):
-        """Pastes a picture of the still parts of the figure (an Agg blit)."""
+    The frames share their colours (a still backdrop and a few moving
+    artists), so one palette serves all of them: quantising each frame on
+    its own would be most of the cost of the GIF.  A frame is kept as one
+    byte a pixel, so a long animation holds a quarter of its RGBA size.
+    """
 
-        def __init__(self, region: Any) -> None:
-            super().__init__()
-            self._region = region
-            self.set_zorder(-10)  # before the axes and everything in them
+    def __init__(self) -> None:
+        from PIL import Image
 
-        def draw(self, renderer: Any) -> None:
-            renderer.restore_region(self._region)
+        self._image = Image
+        self._palette = None
+        self.frames: list = []
 
-    class _GifWriter(PillowWriter):
-        """PillowWriter that maps every frame onto the first frame's palette.
+    def add(self, rgba: np.ndarray) -> None:
+        Image = self._image
+        frame = Image.fromarray(rgba, "RGBA").convert("RGB")
+        if self._palette is None:
+            self._palette = frame.quantize(colors=256, method=Image.Quantize.FASTOCTREE)
+        self.frames.append(frame.quantize(palette=self._palette, dither=Image.Dither.NONE))
 
-        The frames share their colours (a still backdrop and a few moving
-        artists), so one palette serves all of them; quantising each frame on
-        its own would be most of the cost of writing the GIF.
-        """
-
-        def setup(self, fig: Figure, outfile: Any, dpi: float | None = None) -> None:
-            super().setup(fig, outfile, dpi=dpi)
-            self._palette: Image.Image | None = None
-
-        def grab_frame(self, **savefig_kwargs: Any) -> None:
-            super().grab_frame(**savefig_kwargs)
-            frame = self._frames[-1].convert("RGB")
-            if self._palette is None:
-                self._palette = frame.quantize(colors=256, method=Image.Quantize.FASTOCTREE)
-            self._frames[-1] = frame.quantize(palette=self._palette, dither=Image.Dither.NONE)
-
-    return _Backdrop, _GifWriter
+    def save(self, path: Path, fps: int) -> None:
+        """Write a looping GIF through a temporary file, so ``path`` is never partial."""
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+        try:
+            self.frames[0].save(tmp, format="GIF", save_all=True,
+                                append_images=self.frames[1:], duration=int(1000 / fps),
+                                loop=0)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
 
 
 def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
@@ -366,7 +363,6 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
     ProblemError
         A mistake in the table, with its key path.
     """
-    from matplotlib.animation import FuncAnimation
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
@@ -399,29 +395,36 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
     ax.set_title(result.problem, fontsize=10, parse_math=False)
     if plan.ground is not None:
         ax.axhline(plan.ground, color="0.35", linewidth=1.5)
-    _freeze_background(fig, ax)
+    region = _backdrop(fig, ax)
+    # Only what moves is drawn on each frame, on top of the backdrop, in the
+    # order a full draw would use (z-order: circles, segments, then points
+    # and the clock).
+    patches = [Circle((0.0, 0.0), 1.0, fill=False, color="C1", linewidth=2)
+               for _ in plan.circles]
+    for patch in patches:
+        ax.add_patch(patch)
     seg_lines = [ax.plot([], [], color="C0", linewidth=2.5, solid_capstyle="round")[0]
                  for _ in plan.segments]
-    patches = [ax.add_patch(Circle((0.0, 0.0), 1.0, fill=False, color="C1", linewidth=2))
-               for _ in plan.circles]
     names = list(plan.points)
     markers = ax.plot([], [], "o", color="C3", markersize=5, zorder=3)[0]
     label = ax.text(0.02, 0.97, "", transform=ax.transAxes, ha="left", va="top",
                     fontsize=9, family="monospace",
                     parse_math=False) if plan.time_label else None
-
-    def update(k: int) -> list:
+    canvas = fig.canvas
+    gif = _GifFrames()
+    for k in range(len(tf)):
         for line, (a, b) in zip(seg_lines, plan.segments):
             line.set_data([px[a][k], px[b][k]], [py[a][k], py[b][k]])
         for patch, (at, _), r in zip(patches, plan.circles, radii):
             patch.set_center((px[at][k], py[at][k]))
             patch.set_radius(abs(r[k]) if np.isfinite(r[k]) else 0.0)
         markers.set_data([px[n][k] for n in names], [py[n][k] for n in names])
+        canvas.restore_region(region)
+        for artist in (*patches, *seg_lines, markers):
+            ax.draw_artist(artist)
         if label is not None:
             label.set_text(f"t = {_clock(tf[k])} s  {_phase_at(result, tf[k])[:40]}")
-        return [*seg_lines, *patches, markers]
-
-    anim = FuncAnimation(fig, update, frames=len(tf), blit=False, repeat=False,
-                         cache_frame_data=False)
-    anim.save(str(path), writer=_drawing_classes()[1](fps=min(plan.fps, MAX_PLAYBACK_FPS)), dpi=DPI)
+            ax.draw_artist(label)
+        gif.add(np.asarray(canvas.buffer_rgba()))
+    gif.save(path, min(plan.fps, MAX_PLAYBACK_FPS))
     return len(tf)

@@ -22,7 +22,7 @@ import math
 import os
 import uuid
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -73,21 +73,138 @@ def _short(text: str, width: int = MAX_LABEL) -> str:
     return text if len(text) <= width else text[:width - 3] + "..."
 
 
+#: Room between the figure's edge, or two stacked axes, and what they hold,
+#: inches (constrained layout's default pad).
+PAD_IN = 4 / 72
+#: The first guess of the margins, inches: left, right, top (less HEAD_IN),
+#: bottom and the gap between axes; :func:`fit_layout` replaces them with
+#: what the figure's text needs.
+_GUESS_IN = (0.85, 0.25, 0.0, 0.5, 0.25)
+
+
 def new_figure(n_axes: int, *, sharex: bool = True) -> tuple[Figure, list[Axes]]:
-    """A report figure of ``n_axes`` stacked axes, 8 in wide, 2.2 in per axis."""
+    """A report figure of ``n_axes`` stacked axes, 8 in wide, 2.2 in per axis.
+
+    The axes are placed by :func:`fit_layout` when the figure is saved
+    (:func:`save_figure`), from the measured size of the titles, labels and
+    tick labels around them; until then they have a typical layout, so
+    text placed in data coordinates lands nearly where it will be drawn.
+    """
     n_axes = max(1, n_axes)
-    fig = Figure(figsize=(WIDTH_IN, HEAD_IN + AXIS_HEIGHT_IN * n_axes), dpi=DPI,
-                 layout="constrained")
+    fig = Figure(figsize=(WIDTH_IN, HEAD_IN + AXIS_HEIGHT_IN * n_axes), dpi=DPI)
     FigureCanvasAgg(fig)
     axes = list(fig.subplots(n_axes, 1, sharex=sharex, squeeze=False)[:, 0])
     for ax in axes:
         ax.grid(True, which="major", alpha=0.4)
+    left, right, top, bottom, gap = _GUESS_IN
+    _place(fig, left, right, HEAD_IN + top, bottom, gap)
+    fig._mpdopt_stack = (axes, sharex)
     return fig, axes
 
 
+def _place(fig: Figure, left: float, right: float, top: float, bottom: float,
+           gap: float) -> None:
+    """Margins and the gap between stacked axes, inches, as figure fractions."""
+    width, height = fig.get_size_inches()
+    rows = len(fig.axes) or 1
+    # Keep a sliver of axes whatever the text needs (a huge label must not
+    # make the fractions cross and the figure fail).
+    left = min(left, 0.45 * width)
+    right = min(right, 0.2 * width)
+    room = height - top - bottom
+    if room < 0.3 * height:
+        scale = 0.7 * height / max(top + bottom, 1e-9)
+        top, bottom, room = top * scale, bottom * scale, 0.3 * height
+    axis = max((room - (rows - 1) * gap) / rows, 0.1 * room / rows)
+    gap = (room - rows * axis) / max(rows - 1, 1)
+    fig.subplots_adjust(left=left / width, right=1.0 - right / width,
+                        top=1.0 - top / height, bottom=bottom / height,
+                        hspace=gap / axis)
+
+
+def _shown(artist, renderer) -> Any:
+    """The window extent of a drawn text or legend, or None."""
+    if artist is None or not artist.get_visible():
+        return None
+    if hasattr(artist, "get_text") and not artist.get_text():
+        return None
+    box = artist.get_window_extent(renderer)
+    return box if np.all(np.isfinite(box.extents)) else None
+
+
+def _margins(fig: Figure, axes: Sequence[Axes], sharex: bool, renderer) -> tuple:
+    """What each axes needs around it for its own text, pixels.
+
+    Returns (left, right, above, below): the largest needs left and right,
+    and per axes the height needed above it (title, offset text, phase
+    names) and below it (tick labels, x label).
+    """
+    left = right = 0.0
+    above, below = [], []
+    for k, ax in enumerate(axes):
+        box = ax.bbox
+        boxes = [_shown(ax.title, renderer), _shown(ax._left_title, renderer),
+                 _shown(ax._right_title, renderer)]
+        boxes += [_shown(t, renderer) for t in ax.texts if not t.get_clip_on()]
+        if ax.axison:
+            boxes.append(ax.yaxis.get_tightbbox(renderer))
+            # Stacked axes sharing x show tick labels on the lowest only.
+            if not sharex or k == len(axes) - 1:
+                boxes.append(ax.xaxis.get_tightbbox(renderer))
+        boxes = [b for b in boxes if b is not None]
+        left = max([left] + [box.x0 - b.x0 for b in boxes])
+        right = max([right] + [b.x1 - box.x1 for b in boxes])
+        above.append(max([0.0] + [b.y1 - box.y1 for b in boxes]))
+        below.append(max([0.0] + [box.y0 - b.y0 for b in boxes]))
+    return left, right, above, below
+
+
+def fit_layout(fig: Figure) -> None:
+    """Place the stacked axes of a report figure from the text around them.
+
+    One measurement of the titles, axis labels, tick labels and the texts
+    above the axes (phase names), on the figure as it is; then margins that
+    fit them with :data:`PAD_IN` to spare, the suptitle at the top and a
+    figure legend at the bottom.  This is what constrained layout would do
+    for a single column of axes, at the cost of one pass over the text
+    instead of its solver's repeated passes over every artist.
+    """
+    axes, sharex = getattr(fig, "_mpdopt_stack", (fig.axes, False))
+    if not axes:
+        return
+    renderer = fig.canvas.get_renderer()
+    dpi = fig.dpi
+    left, right, above, below = (np.asarray(v, dtype=float) / dpi
+                                 for v in _margins(fig, axes, sharex, renderer))
+    width, height = fig.get_size_inches()
+    top = PAD_IN + float(above[0])
+    title = _shown(fig._suptitle, renderer)
+    if title is not None:
+        fig._suptitle.set_y(1.0 - PAD_IN / height)
+        fig._suptitle.set_verticalalignment("top")
+        top += title.height / dpi + PAD_IN
+    bottom = PAD_IN + float(below[-1])
+    for legend in fig.legends:
+        box = _shown(legend, renderer)
+        if box is not None:
+            bottom += box.height / dpi + PAD_IN
+            # "outside lower center": under the axes, at the figure's foot.
+            legend.set_bbox_to_anchor((0.5, PAD_IN / height), transform=fig.transFigure)
+            legend._loc = 8  # lower center
+    gaps = [float(below[k] + above[k + 1]) for k in range(len(axes) - 1)]
+    gap = 2 * PAD_IN + max(gaps, default=0.0)
+    _place(fig, PAD_IN + float(left), PAD_IN + float(right), top, bottom, gap)
+
+
 def save_figure(fig: Figure, path: Path) -> Path:
-    """Write ``fig`` as PNG through a temporary file, so ``path`` is never partial."""
+    """Lay ``fig`` out (:func:`fit_layout`) and write it as PNG through a
+    temporary file, so ``path`` is never partial."""
     path = Path(path)
+    fit_layout(fig)
+    for late in getattr(fig, "_mpdopt_late", ()):
+        late()  # text placed once the axes are in place (phase names)
+    if getattr(fig, "_mpdopt_late", None):
+        fit_layout(fig)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
         fig.savefig(tmp, format="png", dpi=DPI)
@@ -186,7 +303,9 @@ def _mark_phases(fig: Figure, axes: Sequence[Axes], runs: Sequence[Run]) -> None
         # Names go on the first axis after its limits are final (they are
         # placed in data coordinates).
         axes[0].set_xlim(*_time_range(runs))
-        _phase_names(fig, axes[0], runs[0][1])
+        result = runs[0][1]
+        # Drawn once the axes are in place: a name's extent decides its row.
+        fig._mpdopt_late = [lambda: _phase_names(fig, axes[0], result)]
         return
     labelled = False
     for j, (_, res) in enumerate(runs):
