@@ -11,7 +11,7 @@ with the process's CPU seconds beside them (a busy machine inflates wall
 more than CPU).
 
 Run from the repository root: ``.venv/bin/python bench/write.py [--runs N]
-[names...]``; names are problem files under ``problems/`` without
+[--cache DIR] [names...]``; names are problem files under ``problems/`` without
 ``.toml`` (default: cartpole-swingup, cartpole-track-limit,
 rover-upright-guard).
 """
@@ -71,12 +71,16 @@ print(json.dumps(out))
 """
 
 
-def solve(name: str, where: Path) -> Path:
-    """Solve ``problems/NAME.toml`` on the tape backend and pickle the Result."""
+def solve(name: str, where: Path, cache: Path | None) -> Path:
+    """Solve ``problems/NAME.toml`` on the tape backend and pickle the Result
+    (or reuse ``cache/NAME.pkl``, so two versions of the code can be timed on
+    the same results)."""
+    if cache is not None and (cache / f"{name}.pkl").exists():
+        return cache / f"{name}.pkl"
     from mpdopt_cli import api
 
     result = api.solve(ROOT / "problems" / f"{name}.toml", backend="tape")
-    path = where / f"{name}.pkl"
+    path = (cache or where) / f"{name}.pkl"
     path.write_bytes(pickle.dumps(result))
     return path
 
@@ -93,13 +97,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=DEFAULT)
     parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="folder of pickled results to reuse (written when missing)")
     args = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f}; medians of {args.runs} fresh processes, "
           "wall s (CPU s)")
     with tempfile.TemporaryDirectory() as tmp:
         where = Path(tmp)
         for name in args.names:
-            pickled = solve(name, where)
+            pickled = solve(name, where, args.cache)
             samples = [probe(pickled, where, k) for k in range(args.runs)]
             print(f"\n{name}")
             total_w = total_c = 0.0

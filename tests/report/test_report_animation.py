@@ -119,3 +119,49 @@ def test_the_problem_files_animation_model_is_accepted(tmp_path, parser):
     table = models.Animation.model_validate(dict(ANIMATION, fps=10))
     assert render_animation(make_result(), table, tmp_path / "m.gif") == 30
     assert _frames(tmp_path / "m.gif")[0] == 30
+
+
+def _rgb_frames(path):
+    with Image.open(path) as img:
+        frames = []
+        for k in range(img.n_frames):
+            img.seek(k)
+            frames.append(np.asarray(img.convert("RGB"), dtype=int))
+    return frames
+
+
+def test_frames_move_with_the_trajectory(tmp_path, parser):
+    # The points are drawn in red (C3): in every frame the red pixels' mean
+    # column follows the mean x of the two points, an affine image of the data.
+    result = make_result()
+    count = render_animation(result, dict(ANIMATION, fps=5), tmp_path / "a.gif")
+    frames = _rgb_frames(tmp_path / "a.gif")
+    assert len(frames) == count == 15
+    assert all(f.shape == (320, 400, 3) for f in frames)
+    tf = frame_times(result.t, 5)
+    x1 = _resample(result.t, result.x[:, 0], tf)
+    x2 = _resample(result.t, result.x[:, 1], tf)
+    expected = x1 + 0.5 * 0.75 * np.sin(x2)  # mean of pivot x1 and tip x1 + L sin x2
+    columns = []
+    for f in frames:
+        red = (f[..., 0] > 150) & (f[..., 1] < 90) & (f[..., 2] < 90)
+        assert red.sum() > 20  # both markers are drawn on every frame
+        columns.append(np.nonzero(red)[1].mean())
+    assert np.corrcoef(columns, expected)[0, 1] > 0.99
+    # The still parts (here the title's band) are the same on every frame.
+    assert all(np.array_equal(f[:20], frames[0][:20]) for f in frames)
+    assert not np.array_equal(frames[0], frames[-1])
+
+
+def test_a_failed_gif_write_leaves_no_file(tmp_path, parser, monkeypatch):
+    from PIL import Image as PILImage
+
+    def broken_save(self, fp, *args, **kwargs):
+        with open(fp, "wb") as out:  # a write that dies half-way
+            out.write(b"GIF89a")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(PILImage.Image, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        render_animation(make_result(), ANIMATION, tmp_path / "a.gif")
+    assert list(tmp_path.iterdir()) == []
