@@ -25,6 +25,13 @@ from ..symbolic.tape import (ABS, ACOS, ADD, ASIN, ATAN, ATAN2, COS, COSH, DIV, 
                              LP, LT, LU, LX, MUL, NEG, POWF, POWI, SIGN, SIN, SINH, SQRT, ST,
                              SUB, TAN, TANH)
 from ._numba_env import njit
+from .tableau import RK4
+
+#: RK4's coefficients (:data:`.tableau.RK4`), which numba freezes into the
+#: compiled code as constants: stage s reads x + A[s] h k_(s-1) at t + C[s] h,
+#: the step is x + h/D Σ W[s] k_s.
+_A, _C, _W, _D = RK4.coupling, RK4.nodes, RK4.weights, RK4.denominator
+_STAGES = RK4.stages
 
 #: Index of each function in a program's table (symbolic.tape.KINDS).
 RHS, VJP, POINT, POINT_GRAD, RESET = 0, 1, 2, 3, 4
@@ -166,15 +173,15 @@ def forward(code, table, consts, n_reg, has_reset, lay, x0, U, p, T, ts, offs, t
             t = t0 + k * h
             u = U[a + k]
             r = row + k
-            for s in range(4):
+            for s in range(_STAGES):
                 if s == 0:
                     for j in range(n):
                         S[a + k, 0, j] = X[r, j]
                 else:
-                    c = 1.0 if s == 3 else 0.5
+                    c = _A[s]
                     for j in range(n):
                         S[a + k, s, j] = X[r, j] + c * h * K[a + k, s - 1, j]
-                c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+                c = _C[s]
                 for j in range(n):
                     xs[j] = S[a + k, s, j]
                 run(code, table[i, RHS, 0], table[i, RHS, 1], consts, xs, u, p, t + c * h,
@@ -183,10 +190,10 @@ def forward(code, table, consts, n_reg, has_reset, lay, x0, U, p, T, ts, offs, t
                     K[a + k, s, j] = fo[j]
                 Ls[a + k, s] = fo[n]
             for j in range(n):
-                X[r + 1, j] = X[r, j] + h / 6.0 * (K[a + k, 0, j] + 2.0 * K[a + k, 1, j]
-                                                   + 2.0 * K[a + k, 2, j] + K[a + k, 3, j])
-            q += h / 6.0 * (Ls[a + k, 0] + 2.0 * Ls[a + k, 1] + 2.0 * Ls[a + k, 2]
-                            + Ls[a + k, 3])
+                X[r + 1, j] = X[r, j] + h / _D * (_W[0] * K[a + k, 0, j] + _W[1] * K[a + k, 1, j]
+                                                  + _W[2] * K[a + k, 2, j] + _W[3] * K[a + k, 3, j])
+            q += h / _D * (_W[0] * Ls[a + k, 0] + _W[1] * Ls[a + k, 1] + _W[2] * Ls[a + k, 2]
+                           + _W[3] * Ls[a + k, 3])
         te = t0 + T[i]
         po = np.empty(1 + roffs[i + 1] - roffs[i], dt)
         run(code, table[i, POINT, 0], table[i, POINT, 1], consts, X[b + i], U[b - 1], p, te,
@@ -227,7 +234,7 @@ def backward(code, table, consts, n_reg, has_reset, lay, U, p, T, ts, offs, tw, 
     vo = np.empty(n + m + 1, dt)
     lam = np.zeros(n, dt)
     lam_new = np.empty(n, dt)
-    kbar = np.empty((4, n), dt)
+    kbar = np.empty((_STAGES, n), dt)
     xs = np.empty(n, dt)
     zero = 0.0 * T[0]
     # start times of every phase
@@ -255,25 +262,25 @@ def backward(code, table, consts, n_reg, has_reset, lay, U, p, T, ts, offs, tw, 
             if seeded:
                 for j in range(n):
                     lam[j] += seed[row + k + 1, j]
-            for s in range(4):
-                w = 1.0 if (s == 0 or s == 3) else 2.0
+            for s in range(_STAGES):
+                w = _W[s]
                 for j in range(n):
-                    kbar[s, j] = w / 6.0 * h * lam[j]
+                    kbar[s, j] = w / _D * h * lam[j]
                 acc = Ls[a + k, s]
                 for j in range(n):
                     acc += K[a + k, s, j] * lam[j]
-                hbar += w / 6.0 * acc
+                hbar += w / _D * acc
             for j in range(n):
                 lam_new[j] = lam[j]
             for r in range(m):
                 gU[a + k, r] = zero
-            for s in range(3, -1, -1):
-                w = 1.0 if (s == 0 or s == 3) else 2.0
-                c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            for s in range(_STAGES - 1, -1, -1):
+                w = _W[s]
+                c = _C[s]
                 for j in range(n):
                     pw[npar + j] = kbar[s, j]
                     xs[j] = S[a + k, s, j]
-                pw[npar + n] = w / 6.0 * h
+                pw[npar + n] = w / _D * h
                 run(code, table[i, VJP, 0], table[i, VJP, 1], consts, xs, u, pw,
                     t0 + (k + c) * h, reg, vo, iu, lay)
                 for r in range(m):
@@ -284,7 +291,7 @@ def backward(code, table, consts, n_reg, has_reset, lay, U, p, T, ts, offs, tw, 
                 sbar += tb
                 hbar += (k + c) * tb
                 if s > 0:
-                    c2 = 1.0 if s == 3 else 0.5
+                    c2 = _A[s]
                     for j in range(n):
                         kbar[s - 1, j] += c2 * h * vo[j]
                         hbar += c2 * K[a + k, s - 1, j] * vo[j]
@@ -374,29 +381,29 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
     te = t0 + T[ip]
     u = np.empty(m)
     Xs = np.empty((2, n))
-    S = np.empty((4, n))
-    Kc = np.empty((4, n))
-    Ls = np.empty(4)
+    S = np.empty((_STAGES, n))
+    Kc = np.empty((_STAGES, n))
+    Ls = np.empty(_STAGES)
     lamc = np.empty(n)
     fo = np.empty(n + 1)
     nj = n * n + n * m + 2 * n + m + 1
     jo = np.empty(nj)
     po = np.empty(n + m + 1)
-    fx = np.empty((4, n, n))
-    fu = np.empty((4, n, m))
-    ft = np.empty((4, n))
-    Lx = np.empty((4, n))
-    Lu = np.empty((4, m))
-    Lt = np.empty(4)
-    kbar = np.empty((4, n))
-    Xb = np.empty((4, n))
+    fx = np.empty((_STAGES, n, n))
+    fu = np.empty((_STAGES, n, m))
+    ft = np.empty((_STAGES, n))
+    Lx = np.empty((_STAGES, n))
+    Lu = np.empty((_STAGES, m))
+    Lt = np.empty(_STAGES)
+    kbar = np.empty((_STAGES, n))
+    Xb = np.empty((_STAGES, n))
     gk = np.empty(m)
-    dK = np.empty((4, n, nv))
-    Ds = np.zeros((4, nq, nv))
+    dK = np.empty((_STAGES, n, nv))
+    Ds = np.zeros((_STAGES, nq, nv))
     DF = np.zeros((nq, nv))
     for r in range(m):
         DF[n + r, na + r] = 1.0
-        for s in range(4):
+        for s in range(_STAGES):
             Ds[s, n + r, na + r] = 1.0
     if nth > 0:  # the end time t0 + T_i
         for j in range(ip + 1):
@@ -418,25 +425,25 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
         for j in range(n):
             Xs[0, j] = X[k, j]
         t = tk + 0 * h
-        for s in range(4):
+        for s in range(_STAGES):
             if s == 0:
                 for j in range(n):
                     S[0, j] = Xs[0, j]
             else:
-                a = 1.0 if s == 3 else 0.5
+                a = _A[s]
                 for j in range(n):
                     S[s, j] = Xs[0, j] + a * h * Kc[s - 1, j]
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            c = _C[s]
             run(code, table[ip, S_RHS, 0], table[ip, S_RHS, 1], consts, S[s], u, p, t + c * h,
                 reg, fo, 0.0, lay)
             for j in range(n):
                 Kc[s, j] = fo[j]
             Ls[s] = fo[n]
         for j in range(n):
-            Xs[1, j] = Xs[0, j] + h / 6.0 * (Kc[0, j] + 2.0 * Kc[1, j]
-                                             + 2.0 * Kc[2, j] + Kc[3, j])
-        for s in range(4):
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            Xs[1, j] = Xs[0, j] + h / _D * (_W[0] * Kc[0, j] + _W[1] * Kc[1, j]
+                                            + _W[2] * Kc[2, j] + _W[3] * Kc[3, j])
+        for s in range(_STAGES):
+            c = _C[s]
             D = Ds[s]
             for j in range(n):  # dz_s = dx + c (h dk_(s-1) + k_(s-1) dh)
                 for b in range(nv):
@@ -477,11 +484,12 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
         # dF = [I 0 0] + h/6 Σ w_s dk_s + (1/6) Σ w_s k_s dh: the step's A and B
         for j in range(n):
             for b in range(nv):
-                v = (1.0 if b == j else 0.0) + h / 6.0 * (
-                    dK[0, j, b] + 2.0 * dK[1, j, b] + 2.0 * dK[2, j, b] + dK[3, j, b])
+                v = (1.0 if b == j else 0.0) + h / _D * (
+                    _W[0] * dK[0, j, b] + _W[1] * dK[1, j, b] + _W[2] * dK[2, j, b]
+                    + _W[3] * dK[3, j, b])
                 if nth > 0 and b == n + ip:
-                    v += (Kc[0, j] + 2.0 * Kc[1, j] + 2.0 * Kc[2, j]
-                          + Kc[3, j]) / (6.0 * N)
+                    v += (_W[0] * Kc[0, j] + _W[1] * Kc[1, j] + _W[2] * Kc[2, j]
+                          + _W[3] * Kc[3, j]) / (_D * N)
                 DF[j, b] = v
                 if b < na:
                     A[k, j, b] = v
@@ -503,19 +511,19 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
         # the adjoint of the step (backward_{i}); lamc is λ' = ∂/∂F
         hbar = 0.0
         sbar = 0.0
-        for s in range(4):
-            w = 1.0 if (s == 0 or s == 3) else 2.0
+        for s in range(_STAGES):
+            w = _W[s]
             acc = Ls[s]
             for j in range(n):
                 acc += Kc[s, j] * lamc[j]
-                kbar[s, j] = w / 6.0 * h * lamc[j]
-            hbar += w / 6.0 * acc
+                kbar[s, j] = w / _D * h * lamc[j]
+            hbar += w / _D * acc
         for j in range(n):
             lam[j] = lamc[j]
-        for s in range(3, -1, -1):
-            w = 1.0 if (s == 0 or s == 3) else 2.0
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-            lb = w / 6.0 * h
+        for s in range(_STAGES - 1, -1, -1):
+            w = _W[s]
+            c = _C[s]
+            lb = w / _D * h
             tb = Lt[s] * lb
             for j in range(n):
                 tb += ft[s, j] * kbar[s, j]
@@ -533,7 +541,7 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
             for j in range(n):
                 lam[j] += Xb[s, j]
             if s > 0:
-                a = 1.0 if s == 3 else 0.5
+                a = _A[s]
                 for j in range(n):
                     kbar[s - 1, j] += a * h * Xb[s, j]
                     hbar += a * Kc[s - 1, j] * Xb[s, j]
@@ -550,12 +558,12 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
         for a in range(nv):
             for b in range(nv):
                 Hk[a, b] = 0.0
-        for s in range(4):
-            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-            w = 1.0 if (s == 0 or s == 3) else 2.0
+        for s in range(_STAGES):
+            c = _C[s]
+            w = _W[s]
             for j in range(n):
                 pw[npar + j] = kbar[s, j]
-            pw[npar + n] = w / 6.0 * h
+            pw[npar + n] = w / _D * h
             if na_h > 0:
                 run(code, table[ip, S_HESS, 0], table[ip, S_HESS, 1], consts, S[s], u, pw,
                     tk + c * h, reg, Hs[:na_h * na_h], 0.0, lay)
@@ -568,9 +576,9 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
             # the products with h: tv = Σ_s>0 c_s z̄_sᵀdk_(s-1) + Σ_s w_s/6 (λ'ᵀdk_s + dL_s)
             for b in range(nv):
                 acc = 0.0
-                for s in range(4):
-                    c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
-                    w = 1.0 if (s == 0 or s == 3) else 2.0
+                for s in range(_STAGES):
+                    c = _C[s]
+                    w = _W[s]
                     dl = Lt[s] * Ds[s, n + m, b]
                     if b >= na:
                         dl += Lu[s, b - na]
@@ -578,7 +586,7 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
                         dl += Lx[s, j] * Ds[s, j, b] + lamc[j] * dK[s, j, b]
                         if s > 0:
                             acc += c * Xb[s, j] * dK[s - 1, j, b]
-                    acc += w / 6.0 * dl
+                    acc += w / _D * dl
                 tv[b] = acc / N
             ci = n + ip
             for b in range(nv):
@@ -736,7 +744,7 @@ def rollout(code, table, consts, n_reg, has_reset, lay, x0, ts, Ub, Xb, kff, Kfb
         reg[j] = consts[j]
     ub = np.empty(m)
     xs = np.empty(n)
-    ks = np.empty((4, n))
+    ks = np.empty((_STAGES, n))
     fo = np.empty(n + 1)
     R = np.empty(n)
     Rx = np.empty((n, n))
@@ -777,30 +785,30 @@ def rollout(code, table, consts, n_reg, has_reset, lay, x0, ts, Ub, Xb, kff, Kfb
                 ks[0, j] = fo[j]
             l0 = fo[n]
             for j in range(n):
-                xs[j] = X[node, j] + 0.5 * h * ks[0, j]
-            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + 0.5 * h,
+                xs[j] = X[node, j] + _A[1] * h * ks[0, j]
+            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + _C[1] * h,
                 reg, fo, 0.0, lay)
             for j in range(n):
                 ks[1, j] = fo[j]
             l1 = fo[n]
             for j in range(n):
-                xs[j] = X[node, j] + 0.5 * h * ks[1, j]
-            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + 0.5 * h,
+                xs[j] = X[node, j] + _A[2] * h * ks[1, j]
+            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + _C[2] * h,
                 reg, fo, 0.0, lay)
             for j in range(n):
                 ks[2, j] = fo[j]
             l2 = fo[n]
             for j in range(n):
-                xs[j] = X[node, j] + 1.0 * h * ks[2, j]
-            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + 1.0 * h,
+                xs[j] = X[node, j] + _A[3] * h * ks[2, j]
+            run(code, table[i, S_RHS, 0], table[i, S_RHS, 1], consts, xs, ub, p, t + _C[3] * h,
                 reg, fo, 0.0, lay)
             for j in range(n):
                 ks[3, j] = fo[j]
             l3 = fo[n]
             for j in range(n):
-                X[node + 1, j] = X[node, j] + h / 6.0 * (ks[0, j] + 2.0 * ks[1, j]
-                                                         + 2.0 * ks[2, j] + ks[3, j])
-            q += h / 6.0 * (l0 + 2.0 * l1 + 2.0 * l2 + l3)
+                X[node + 1, j] = X[node, j] + h / _D * (_W[0] * ks[0, j] + _W[1] * ks[1, j]
+                                                        + _W[2] * ks[2, j] + _W[3] * ks[3, j])
+            q += h / _D * (_W[0] * l0 + _W[1] * l1 + _W[2] * l2 + _W[3] * l3)
         te = t0 + T[i]
         nr = roffs[i + 1] - roffs[i]
         po = np.empty(1 + nr)
