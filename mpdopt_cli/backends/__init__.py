@@ -1,10 +1,11 @@
 """Backends: the forward RK4 sweep and its exact discrete adjoint.
 
 ``BACKENDS`` maps a name to the class's import path; :func:`make_backend`
-picks one (``"auto"``: the fastest available; ``"numpy"`` inside a
-:func:`lockstep.session` batches the sweeps of solves that share a model).  The compiled backend is
-imported on first use, so commands that never solve (``check`` of a bad
-file, ``schema``) start without loading numba.
+picks one (``"auto"``: the fastest available; ``"numpy"`` with a lock-step
+``batch`` batches the sweeps of solves that share a model).  Every class
+subclasses :class:`Backend`, which declares what a backend provides.  The
+compiled backend is imported on first use, so commands that never solve
+(``check`` of a bad file, ``schema``) start without loading numba.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import importlib
 
 from ..errors import ProblemError
+from . import lockstep
 from .base import Backend, Evaluation
 from .layout import Layout
 from .numpy_backend import NumpyBackend
@@ -30,8 +32,39 @@ def backend_class(name: str) -> type[Backend]:
     return getattr(importlib.import_module(module), attr)
 
 
-def make_backend(name: str, model) -> Backend:
-    """Build the backend called ``name`` (``"auto"``, ``"numba"``, ``"numpy"``)."""
+class _Ambient:
+    """The default of :func:`make_backend`'s ``batch``: see there."""
+
+    def __repr__(self) -> str:
+        return "AMBIENT"
+
+
+#: ``make_backend(..., batch=AMBIENT)``: the session of the enclosing
+#: :func:`lockstep.session` block, or none outside one.
+AMBIENT = _Ambient()
+
+
+def make_backend(name: str, model, *, batch=AMBIENT) -> Backend:
+    """Build the backend called ``name`` (``"auto"``, ``"numba"``, ``"numpy"``, ``"tape"``).
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`BACKENDS`, or ``"auto"``: the compiled backend, or
+        the numpy reference where numba is missing.
+    model : CompiledModel
+    batch : lockstep.Session or None
+        The lock-step session whose group the numpy backend joins (its
+        sweeps are batched with those of the other solves of the same
+        model); None for a backend of its own.  The other backends run
+        alone either way.  By default (:data:`AMBIENT`) the session of the
+        enclosing :func:`lockstep.session` block, if any.
+
+    Raises
+    ------
+    ProblemError
+        For an unknown name (key path ``solver.backend``).
+    """
     if name == "auto":
         try:
             return backend_class("numba")(model)
@@ -41,12 +74,12 @@ def make_backend(name: str, model) -> Backend:
         raise ProblemError(f"unknown backend '{name}'; choose one of: auto, "
                            + ", ".join(sorted(BACKENDS)), path="solver.backend")
     if name == "numpy":
-        from . import lockstep
-        session = lockstep.current()
-        if session is not None:  # solves of one model batch their sweeps
-            return session.backend(model)
+        if batch is AMBIENT:
+            batch = lockstep.current()
+        if batch is not None:  # solves of one model batch their sweeps
+            return batch.backend(model)
     return backend_class(name)(model)
 
 
-__all__ = ["BACKENDS", "Backend", "Evaluation", "Layout", "NumpyBackend", "backend_class",
-           "make_backend"]
+__all__ = ["AMBIENT", "BACKENDS", "Backend", "Evaluation", "Layout", "NumpyBackend",
+           "backend_class", "make_backend"]

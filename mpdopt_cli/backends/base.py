@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import copy
 import math
+from contextlib import AbstractContextManager, nullcontext
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,7 +67,6 @@ class Evaluation:
     grad_u: list[np.ndarray] | None = None
     grad_T: np.ndarray | None = None
     failure: dict | None = None
-    extra: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -76,8 +76,7 @@ class NodeTerms:
     Attributes
     ----------
     cost : float or complex
-        Added to J (:attr:`Evaluation.cost`); also stored as
-        ``Evaluation.extra["node_cost"]``.
+        Added to J (:attr:`Evaluation.cost`).
     dx : list of ndarray, each (N_i + 1, n)
         ∂cost/∂x_{i,k} at every node k = 0..N_i of phase i.
     du : list of ndarray, each (N_i, m)
@@ -148,6 +147,19 @@ def node_time_adjoints(dt: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 class Backend(ABC):
     """Forward and adjoint sweeps of one compiled model.
 
+    Everything a backend provides is declared here, with the value a backend
+    that lacks it has: callers read these attributes, they never probe for
+    them.  An implementation must
+
+    * call ``Backend.__init__`` (which sets :attr:`model`, :attr:`x0`,
+      :attr:`t0`, :attr:`steps` and :attr:`shared`),
+    * implement :meth:`evaluate`, in complex arithmetic too when it sets
+      :attr:`complex_ok`,
+    * override :meth:`_resized` when it holds buffers sized by the steps,
+    * and set, or override, whichever of the optional parts below it has
+      (:attr:`cost_and_gradient`, :attr:`stagewise`, :attr:`module`,
+      :attr:`cold`, :meth:`member`, a faster :meth:`cost`).
+
     Parameters
     ----------
     model : CompiledModel
@@ -156,17 +168,68 @@ class Backend(ABC):
     #: Name used by ``--backend``.
     name: str = "base"
 
+    #: Whether :meth:`evaluate` runs in complex arithmetic when given complex
+    #: inputs (the complex step of ``Layout.hessp``); where it does not, the
+    #: numpy reference runs the complex sweeps instead.
+    complex_ok: bool = False
+
+    #: ``cost_and_gradient(controls, durations, p=None, *, durations_gradient=True)
+    #: -> (J, dJ/dU (K, m), dJ/dT (P,))`` in float64, ``(inf, None, None)``
+    #: where the trajectory is not finite: J and its gradient and nothing else
+    #: (no states or residuals copied out), for the optimisers' hot path.
+    #: A backend that has it also takes all phases' inputs as one (K, m)
+    #: array in it and in :meth:`cost`.  None: no such path (``Layout``
+    #: then evaluates through :meth:`evaluate`).
+    cost_and_gradient: Callable | None = None
+
+    #: ``stagewise(durations, *, x0, t0, steps)``: the ddp method's stage
+    #: kernels run by this backend itself (the tape's interpreted ones);
+    #: None where the ddp method generates compiled kernels from
+    #: :attr:`module` or the model.
+    stagewise: Callable | None = None
+
+    #: The generated module of compiled kernels (its ``sweep`` and per-phase
+    #: functions), which the ddp method's kernels build on; None for a
+    #: backend that generates no code.
+    module: object | None = None
+
+    #: Whether building this backend generated new code (True) or loaded
+    #: cached code (False); None for a backend that compiles nothing per
+    #: model.  Shown by ``mpdopt solve``.
+    cold: bool | None = None
+
+    #: Seconds spent building this backend (code generation, compilation or
+    #: the cache load, the first call's machine code); 0 where nothing is built.
+    compile_time: float = 0.0
+
+    #: The compiled model the sweeps evaluate.
+    model: CompiledModel
+    #: Start state of the sweeps (the model's state, smoothed controls included).
+    x0: np.ndarray
+    #: Absolute time of the horizon's start, seconds (every ``t`` is t0 + time since it).
+    t0: float
+    #: Steps N_i of every phase.
+    steps: list[int]
+    #: Compiled companions of this backend (e.g. the ddp method's kernels,
+    #: keyed by what they are), shared with every :meth:`restarted` copy,
+    #: which reuses them.
+    shared: dict
+
     def __init__(self, model: CompiledModel) -> None:
         self.model = model
-        #: Start state of the sweeps (the model's state, smoothed controls included).
         self.x0 = np.array(model.x0, float)
-        #: Absolute time of the horizon's start, seconds (every ``t`` is t0 + time since it).
         self.t0 = 0.0
-        #: Steps N_i of every phase.
         self.steps = [int(ph.steps) for ph in model.phases]
-        #: Compiled companions of this backend (e.g. the ddp method's kernels),
-        #: shared with every :meth:`restarted` copy, which reuses them.
-        self.shared: dict = {}
+        self.shared = {}
+
+    def member(self) -> AbstractContextManager:
+        """Context in which the calling thread's solve runs its evaluations.
+
+        A backend that batches the sweeps of several solves (the lock-step
+        backend) counts the solve in its batch while the block runs; for
+        every other backend it does nothing.
+        """
+        return nullcontext(self)
 
     def restarted(self, x0=None, t0: float = 0.0, steps=None) -> "Backend":
         """A backend over the same compiled model and code that starts elsewhere.
@@ -261,7 +324,8 @@ def packed_evaluation(model, X, offs, res_offs, steps, t0: float, T, cost, node_
     phases), ``out`` the P running costs, the P point costs and dJ/dT,
     ``res`` the point residuals at ``res_offs``, ``gU`` dJ/dU at step
     offsets ``offs``.  A trajectory that is not finite names its first
-    phase and time (:func:`failure_point`) and gives J = inf.
+    phase and time (:func:`failure_point`) and gives J = inf.  ``node_cost``
+    is not used: the node terms' cost is already part of ``cost``.
     """
     P = len(model.phases)
     states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]
@@ -281,8 +345,6 @@ def packed_evaluation(model, X, offs, res_offs, steps, t0: float, T, cost, node_
                     point=out[P:2 * P].copy(),
                     residuals=[res[res_offs[i]:res_offs[i + 1]].copy() for i in range(P)],
                     failure=failure)
-    if node_cost is not None:
-        ev.extra["node_cost"] = node_cost
     if gradient and np.isfinite(cost):
         ev.grad_u = [gU[offs[i]:offs[i + 1]].copy() for i in range(P)]
         ev.grad_T = out[2 * P:].copy()

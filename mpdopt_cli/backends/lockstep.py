@@ -17,8 +17,14 @@ is waited for (registered from its first evaluation to its last, so a member
 busy writing figures never stalls the others); every other call, and every
 complex-step one, goes straight to the backend.
 
->>> with lockstep.session():            # doctest: +SKIP
-...     results = [solve(p) for p in prepared_in_threads]
+A solve joins a session through the backend it is prepared with:
+``make_backend("numpy", model, batch=session)`` returns a member backend of
+the session's group for that model.  Inside a :func:`session` block the
+session is also ``make_backend``'s default (:data:`~mpdopt_cli.backends.AMBIENT`),
+for callers that do not pass one down.
+
+>>> with lockstep.session() as batch:     # doctest: +SKIP
+...     backends = [make_backend("numpy", model, batch=batch) for _ in runs]
 """
 
 from __future__ import annotations
@@ -156,7 +162,11 @@ class Group:
 
 
 class LockstepBackend(NumpyBackend):
-    """The reference backend of one solve, batching its sweeps with its group's."""
+    """The reference backend of one solve, batching its sweeps with its group's.
+
+    Its real evaluations inside :meth:`member` wait for the group's batch;
+    every other one (outside the block, or complex) runs alone.
+    """
 
     def __init__(self, model, group: Group) -> None:
         super().__init__(model)
@@ -164,7 +174,7 @@ class LockstepBackend(NumpyBackend):
 
     @contextmanager
     def member(self):
-        """Count the calling thread's solve as a member while the block runs."""
+        """Count the calling thread's solve as a member of the group while the block runs."""
         self.group.join()
         try:
             yield self
@@ -191,6 +201,7 @@ class Session:
         self._lock = threading.Lock()
 
     def backend(self, model) -> LockstepBackend:
+        """A backend for one solve of ``model``, in the group of the models that share its code."""
         key = (model.key, tuple(ph.steps for ph in model.phases),
                float(model.symbolic.time_weight))
         with self._lock:
@@ -219,12 +230,14 @@ class Session:
         return total
 
 
+#: The session of the innermost :func:`session` block (None outside one):
+#: what ``make_backend`` uses when not given a ``batch``.
 _CURRENT: Session | None = None
 
 
 @contextmanager
 def session():
-    """While the block runs, every numpy backend built joins a lock-step group."""
+    """A new :class:`Session`, the default ``batch`` of ``make_backend`` while the block runs."""
     global _CURRENT
     previous, _CURRENT = _CURRENT, Session()
     try:
@@ -234,5 +247,5 @@ def session():
 
 
 def current() -> Session | None:
-    """The active lock-step session, if any."""
+    """The session of the innermost :func:`session` block, if any."""
     return _CURRENT

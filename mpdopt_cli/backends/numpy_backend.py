@@ -138,6 +138,7 @@ class NumpyBackend(Backend):
     """Reference backend in numpy, batched over trajectories."""
 
     name = "numpy"
+    complex_ok = True  # numpy's arithmetic: every sweep runs in complex too
 
     def evaluate(self, controls, durations, p=None, *, gradient=True, node_terms=None):
         batch = [np.asarray(c)[None] for c in controls]
@@ -206,15 +207,13 @@ class NumpyBackend(Backend):
             finite_x = np.stack([np.isfinite(t[0]).all(axis=(0, 2)) for t in tapes]).all(axis=0)
             seeds = None
             if node_terms is not None:
-                extra, seeds = self._node_terms(node_terms, tapes, controls, p_rows, T, finite_x,
-                                                dtype)
-                cost = cost + extra
+                node_cost, seeds = self._node_terms(node_terms, tapes, controls, p_rows, T,
+                                                    finite_x, dtype)
+                cost = cost + node_cost
             if not np.iscomplexobj(cost):
                 cost = np.where(np.isfinite(cost) & finite_x, cost, np.inf)
             ev = Evaluation(cost=cost, states=[t[0] for t in tapes], running=running_arr,
                             point=point_arr, residuals=residuals)
-            if seeds is not None:
-                ev.extra["node_cost"] = extra
             if gradient:
                 self._adjoint(ev, tapes, controls, p, T, seeds)
         return ev
@@ -318,5 +317,4 @@ def row(ev: Evaluation, b: int, durations: np.ndarray, model, *,
         cost=ev.cost[b], states=states, running=ev.running[b],
         point=ev.point[b], residuals=[r[b] for r in ev.residuals],
         grad_u=[g[b] for g in ev.grad_u] if keep else None,
-        grad_T=ev.grad_T[b] if keep else None, failure=failure,
-        extra={k: v[b] for k, v in ev.extra.items()})
+        grad_T=ev.grad_T[b] if keep else None, failure=failure)

@@ -267,10 +267,10 @@ class TapeStagewise(Stagewise):
 
     def _start(self, x0, t0, steps) -> None:
         super()._start(x0, t0, steps)
-        na = self.model.n + self.nth
+        n_aug = self.model.n + self.nth  # the state, and the durations when the recursion has them
         # the kernel's arrays before a reset, of its rank where no phase has one
         self._pre = ((self.Apre, self.Bpre) if self.Apre is not None
-                     else (np.zeros((1, na, na)), np.zeros((1, na, self.model.m))))
+                     else (np.zeros((1, n_aug, n_aug)), np.zeros((1, n_aug, self.model.m))))
         self._roffs = np.concatenate([[0], np.cumsum([ph.n_residual for ph in self.model.phases])]
                                      ).astype(np.int64)
 

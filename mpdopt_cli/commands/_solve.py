@@ -89,7 +89,7 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
         # A mistake in the animation table is bad input: report it before solving.
         plan_animation(problem.output.animation, list(problem.states),
                        prep.compiled.symbolic.parameters, file=problem.source)
-    cold = getattr(prep.backend, "cold", None)
+    cold = prep.backend.cold  # None: a backend that compiles nothing per model
     progress.note(f"compiled in {prep.compile_s:.2f} s ({prep.backend.name} backend"
                   + ("" if cold is None else (", new code" if cold else ", cached")) + ")")
     with progress:

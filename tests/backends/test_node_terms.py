@@ -108,7 +108,8 @@ def test_gradient_with_node_terms_matches_complex_step_and_numba(name):
     ref.layout.node_terms = hook
     J, g = ref.layout.fun(w)
     ev = ref.layout.evaluate(w, gradient=False)
-    node = ev.extra["node_cost"]
+    U, T = ref.layout.split(w)
+    node = hook(ev.states, U, ref.backend.node_times(T), ref.layout.p).cost
     assert node != 0.0 and J == pytest.approx(J_plain + node, rel=1e-13)
     assert ref.layout.cost(w) == pytest.approx(J, rel=1e-14)
     cs = complex_step(ref.layout, ref.backend, w)
@@ -124,7 +125,7 @@ def test_gradient_with_node_terms_matches_complex_step_and_numba(name):
     assert rel(g1, g) < 1e-10
     assert fast.layout.cost(w) == pytest.approx(J, rel=1e-12)
     ev1 = fast.layout.evaluate(w, gradient=False)
-    assert ev1.extra["node_cost"] == pytest.approx(node, rel=1e-12)
+    assert ev1.cost == pytest.approx(J, rel=1e-12)
     # without the hook the fused sweep runs, as before
     fast.layout.node_terms = None
     assert fast.layout.fun(w)[0] == pytest.approx(J_plain, rel=1e-12)

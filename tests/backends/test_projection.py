@@ -8,7 +8,7 @@ Python-float path taken with few durations, the numpy path bit for bit.
 import numpy as np
 import pytest
 
-from mpdopt_cli.backends import layout
+from mpdopt_cli.backends import projection as layout
 
 
 def _cases(count=400, seed=0):
