@@ -1,8 +1,9 @@
 """The one renderer of the generated kernels' templates.
 
-A template is the text of a valid Python module (it parses as it stands, and
-its functions read their sizes from their arguments, so that they would run
-unrendered too) with named placeholders, ``__NAME__`` in capitals:
+A template is the text of a valid Python module (it parses as it stands, so
+linters and editors read it; its functions assign their sizes from their
+arguments, ``n = X.shape[1]``) with named placeholders, ``__NAME__`` in
+capitals:
 
 * inline, anywhere in a line, even inside a name (``rhs___I__`` becomes
   ``rhs_0`` for ``I=0``): replaced by the value's text;
