@@ -294,13 +294,47 @@ def _backdrop(fig: Figure, ax: Axes) -> Any:
 
     The axes, ticks, grid, title and ground do not move; laying them out and
     drawing their text again on every frame would cost nearly all the
-    rendering time, so the figure is laid out and drawn once, that picture
-    is kept (an Agg region) and the layout is frozen, so the moving artists
-    are placed in the same axes on every frame.
+    rendering time, so the figure is laid out (from the measured size of
+    its text, :func:`mpdopt_cli.report.figures.fit_layout`) and drawn once,
+    and that picture (an Agg region) is kept.
     """
+    from mpdopt_cli.report.figures import fit_layout
+
+    fit_layout(fig)
     fig.canvas.draw()
-    fig.set_layout_engine("none")
     return fig.canvas.copy_from_bbox(fig.bbox)
+
+
+class _Clock:
+    """The frame's time and phase in the top left corner, written by pillow.
+
+    Matplotlib draws text glyph by glyph in Python, which on every frame
+    cost more than everything else that moves; pillow writes the same font
+    (matplotlib's monospace, at its size in pixels) in one call.  The text's
+    top sits where ``ax.text(0.02, 0.97, va="top")`` would put it.
+    """
+
+    FONT_PT = 9
+    AT = (0.02, 0.97)
+
+    def __init__(self, fig: Figure, ax: Axes) -> None:
+        from matplotlib.font_manager import FontProperties, findfont
+        from PIL import ImageDraw, ImageFont
+
+        self._draw = ImageDraw.Draw
+        size = self.FONT_PT * fig.dpi / 72.0
+        self._font = ImageFont.truetype(findfont(FontProperties(family="monospace")),
+                                        size=size, layout_engine=ImageFont.Layout.BASIC)
+        x, y = ax.transAxes.transform(self.AT)
+        height = fig.bbox.height
+        # Matplotlib's "top" is the top of a tall letter ("l"); the text is
+        # placed by its baseline, that far below.
+        ascent = -self._font.getbbox("l", anchor="ls")[1]
+        self._xy = (round(x), round(height - y + ascent))
+
+    def write(self, frame: Any, text: str) -> None:
+        self._draw(frame).text(self._xy, text, fill=(0, 0, 0), font=self._font,
+                               anchor="ls")
 
 
 class _GifFrames:
@@ -319,9 +353,13 @@ class _GifFrames:
         self._palette = None
         self.frames: list = []
 
-    def add(self, rgba: np.ndarray) -> None:
+    def add(self, rgba: np.ndarray, clock: "_Clock | None" = None,
+            text: str | None = None) -> None:
+        """Add a frame; ``clock`` writes ``text`` on it first."""
         Image = self._image
         frame = Image.fromarray(rgba, "RGBA").convert("RGB")
+        if clock is not None and text:
+            clock.write(frame, text)
         if self._palette is None:
             self._palette = frame.quantize(colors=256, method=Image.Quantize.FASTOCTREE)
         self.frames.append(frame.quantize(palette=self._palette, dither=Image.Dither.NONE))
@@ -376,7 +414,7 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
     py = {n: _resample(t, fy(t, x), tf) for n, (_, fy) in plan.points.items()}
     radii = [_resample(t, fr(t, x), tf) for _, fr in plan.circles]
 
-    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI, layout="constrained")
+    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     xs = list(px.values()) + [px[a] + s * r for (a, _), r in zip(plan.circles, radii)
@@ -407,9 +445,7 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
                  for _ in plan.segments]
     names = list(plan.points)
     markers = ax.plot([], [], "o", color="C3", markersize=5, zorder=3)[0]
-    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, ha="left", va="top",
-                    fontsize=9, family="monospace",
-                    parse_math=False) if plan.time_label else None
+    clock = _Clock(fig, ax) if plan.time_label else None
     canvas = fig.canvas
     gif = _GifFrames()
     for k in range(len(tf)):
@@ -422,9 +458,8 @@ def render_animation(result: Result, spec_animation: Any, path: Path) -> int:
         canvas.restore_region(region)
         for artist in (*patches, *seg_lines, markers):
             ax.draw_artist(artist)
-        if label is not None:
-            label.set_text(f"t = {_clock(tf[k])} s  {_phase_at(result, tf[k])[:40]}")
-            ax.draw_artist(label)
-        gif.add(np.asarray(canvas.buffer_rgba()))
+        text = (f"t = {_clock(tf[k])} s  {_phase_at(result, tf[k])[:40]}"
+                if clock is not None else None)
+        gif.add(np.asarray(canvas.buffer_rgba()), clock, text)
     gif.save(path, min(plan.fps, MAX_PLAYBACK_FPS))
     return len(tf)

@@ -165,3 +165,18 @@ def test_a_failed_gif_write_leaves_no_file(tmp_path, parser, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         render_animation(make_result(), ANIMATION, tmp_path / "a.gif")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_clock_is_written_on_every_frame(tmp_path, parser):
+    table = dict(ANIMATION, fps=2, xlim=[-4, 4], ylim=[-2, 4])
+    render_animation(make_result(), table, tmp_path / "on.gif")
+    render_animation(make_result(), dict(table, time_label=False), tmp_path / "off.gif")
+    on, off = _rgb_frames(tmp_path / "on.gif"), _rgb_frames(tmp_path / "off.gif")
+    # The clock's corner: the top left of the axes, above anything that moves.
+    corner = (slice(30, 60), slice(40, 200))
+
+    def dark(frame):
+        return int((frame[corner].sum(axis=2) < 200).sum())
+
+    assert all(dark(f) > 30 for f in on) and all(dark(f) == 0 for f in off)
+    assert not np.array_equal(on[0][corner], on[-1][corner])  # the time moves on
