@@ -1,0 +1,158 @@
+"""A finite start for the default method where the guess's rollout is not finite.
+
+Every method of the package is single shooting: J and its gradient come
+from one forward RK4 sweep from x0 and its adjoint, so a solve cannot begin
+where that sweep overflows (section 2 of docs/format.md: the initial guess is
+u = 0 and the file's durations).  Two ways a rollout at u = 0 overflows on a
+well-posed problem:
+
+* a phase's motion leaves RK4's stability region at the step h = T_i/N_i
+  (a stiff mode, e.g. the back-EMF damping of a light motor,
+  λh below -2.79), or grows for long enough to overflow; both shrink with
+  the phase's duration;
+* the motion reaches a region where the model is singular.
+
+:func:`finite_start` replaces such a start by a rule that needs no
+knowledge of the model, costs a few sweeps, and is deterministic:
+
+**The failing phase shortened.**  Where the duration of the phase in which
+the rollout first fails is optimised, it is moved towards its lower bound,
+T_i(s) = T_i,lo + (1 - s) (T_i - T_i,lo) for s = 1/8, 2/8, ..., 1, and the s of
+the least J is kept (eight sweeps).  Not the first s whose J is finite: a
+rollout that only just stays finite is no start either (measured on a
+runaway x' = x² + u: J = 4e89 there, where ddp finds no positive definite
+Newton model and L-BFGS stops at once, its stop test relative to a start
+gradient of 8e92).  Under a fixed ``horizon`` the time taken from that
+phase goes to the other optimised phases, in proportion to the room below
+their upper bounds, so that the start is a point of the horizon.  A
+shorter phase is both a shorter step (RK4's stability region reached at a
+larger |λ|) and fewer seconds of a growing motion; the controls stay u = 0.
+
+Tried and not kept (measured on the rover variants of ``bench/robustness.py``
+whose u = 0 rollout is not finite): a rollout with the feedback of a
+time-varying LQR about the initial state held still (the file's cost
+Hessians, the RK4 step's Jacobians, with and without the gaps of the guess
+"every node at x0", i.e. the first iteration of a gap-closing DDP) overflows
+as well, earlier than u = 0 on one of them: the arm's motion leaves the
+region where the linearisation at x0 holds within a few steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Shares s of the way to the lower bound tried, in order (see the module's text).
+SHARES = tuple(j / 8 for j in range(1, 9))
+
+
+def finite_start(prep, w0: np.ndarray) -> tuple[np.ndarray, str] | None:
+    """A finite start in place of ``w0`` where ``w0``'s rollout is not finite.
+
+    Parameters
+    ----------
+    prep : Prepared
+        The prepared problem (its layout at the problem as written).
+    w0 : ndarray, shape (layout.size,)
+        The initial guess.
+
+    Returns
+    -------
+    (ndarray, str) or None
+        The replacement start (same layout, its J finite) and a sentence
+        saying how it was found, for the result's message; None where
+        ``w0``'s J is finite (nothing to replace) or no rule gives a finite
+        start.
+    """
+    layout = prep.layout
+    with np.errstate(all="ignore"):
+        if np.isfinite(layout.cost(w0)):
+            return None
+        failure = layout.evaluate(w0, gradient=False).failure
+    if failure is None:  # the states are finite, J is not: no rule here applies
+        return None
+    names = [ph.name for ph in prep.compiled.phases]
+    phase = names.index(failure["phase"])
+    where = (f"the rollout of the initial guess is not finite from t = {failure['time']:.6g} s "
+             f"in phase '{failure['phase']}'")
+    found = shortened(layout, w0, phase)
+    if found is None:
+        return None
+    w, T = found
+    with np.errstate(all="ignore"):
+        f = layout.cost(w)
+    moved = [names[j] for j in layout.free if j != phase and T[j] != layout.split(w0)[1][j]]
+    note = (f"{where}; started instead with that phase's duration shortened to {T[phase]:.6g} s"
+            + (f" (the time moved to {', '.join(repr(n) for n in moved)})" if moved else "")
+            + f", of eight durations towards its lower bound the one of least J ({f:.6g})")
+    return w, note
+
+
+def shortened(layout, w0: np.ndarray, phase: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``w0`` with phase ``phase``'s duration moved towards its lower bound, until finite.
+
+    Parameters
+    ----------
+    layout : Layout
+    w0 : ndarray, shape (layout.size,)
+    phase : int
+        The phase whose duration is shortened (must be optimised).
+
+    Returns
+    -------
+    (ndarray, ndarray) or None
+        The start (the controls of ``w0``) and its durations, shape (P,),
+        for the share of :data:`SHARES` of the least J (the first of equal
+        ones); None where the phase's duration is not optimised, or no
+        share gives a finite J.
+    """
+    if phase not in layout.free:
+        return None
+    U, T0 = layout.split(w0)
+    T0 = np.asarray(T0, float)
+    lower, upper = _bounds(layout)
+    if not np.isfinite(lower[phase]) or lower[phase] >= T0[phase]:
+        return None
+    others = [j for j in layout.free if j != phase]
+    best = None
+    for share in SHARES:
+        T = T0.copy()
+        T[phase] = lower[phase] + (1.0 - share) * (T0[phase] - lower[phase])  # s = 1: the bound
+        if layout.horizon is not None:
+            T = _give(T, T0[phase] - T[phase], others, upper)
+            if T is None:  # no room left for the time taken: no point of the horizon
+                continue
+        w = layout.join(U, T)
+        with np.errstate(all="ignore"):
+            f = layout.cost(w)
+        if np.isfinite(f) and (best is None or f < best[0]):
+            best = (f, w, T)
+    return None if best is None else best[1:]
+
+
+def _bounds(layout) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of every phase's duration (-inf/inf where none), seconds."""
+    P = len(layout.steps)
+    lower, upper = np.full(P, -np.inf), np.full(P, np.inf)
+    for i, b in enumerate(layout.duration_bounds):
+        if b is not None:
+            lower[i], upper[i] = (-np.inf if b[0] is None else float(b[0]),
+                                  np.inf if b[1] is None else float(b[1]))
+    return lower, upper
+
+
+def _give(T: np.ndarray, amount: float, others: list[int], upper: np.ndarray):
+    """``T`` with ``amount`` seconds added over phases ``others``, in proportion to
+    their room below ``upper`` (equal shares where any room is unbounded); None
+    where they have less room than that."""
+    if not others:
+        return None
+    room = np.array([upper[j] - T[j] for j in others], float)
+    if np.isinf(room).any():
+        weights = np.isinf(room).astype(float)
+    elif room.sum() > 0.0 and room.sum() >= amount * (1.0 - 1e-12):  # (all of it: round-off)
+        weights = room
+    else:
+        return None
+    T = T.copy()
+    T[others] = np.minimum(T[others] + amount * weights / weights.sum(), upper[others])
+    return T
