@@ -28,6 +28,20 @@ their upper bounds, so that the start is a point of the horizon.  A
 shorter phase is both a shorter step (RK4's stability region reached at a
 larger |λ|) and fewer seconds of a growing motion; the controls stay u = 0.
 
+**The horizon extended from a prefix** (where the first rule does not
+apply).  The failing phase cut to its first k steps (the same step h, its
+duration and bounds scaled by k/N), k = half the nodes its rollout
+survives, is a problem whose start is finite; its solve (the resolved
+default method, the file's continuation) is padded with the guess's
+controls over the steps cut off.  Where that start is still not finite, the
+prefix grows to half-way to the node where the padded rollout now fails,
+warm-started from the last solve, until the whole horizon is finite (at
+most log₂ N solves of problems shorter than the one asked).  A solved prefix
+ends near its point constraint's target, an easier state to go on from than
+the motion the guess was in.  The solves run on the same compiled model
+(:meth:`~mpdopt_cli.backends.layout.Layout.restart`), without the hard
+constraints (this is a start, not an answer).
+
 Tried and not kept (measured on the rover variants of ``bench/robustness.py``
 whose u = 0 rollout is not finite): a rollout with the feedback of a
 time-varying LQR about the initial state held still (the file's cost
@@ -76,7 +90,16 @@ def finite_start(prep, w0: np.ndarray) -> tuple[np.ndarray, str] | None:
              f"in phase '{failure['phase']}'")
     found = shortened(layout, w0, phase)
     if found is None:
-        return None
+        grown = extended(prep, w0, phase, int(failure["node"]))
+        if grown is None:
+            return None
+        w, prefixes = grown
+        with np.errstate(all="ignore"):
+            f = layout.cost(w)
+        N = int(layout.steps[phase])
+        return w, (f"{where}; started instead from the solution of that phase cut to its first "
+                   + " then ".join(str(k) for k in prefixes) + f" of {N} steps, the steps cut "
+                   f"off at the guess's controls (J {f:.6g})")
     w, T = found
     with np.errstate(all="ignore"):
         f = layout.cost(w)
@@ -155,4 +178,87 @@ def _give(T: np.ndarray, amount: float, others: list[int], upper: np.ndarray):
         return None
     T = T.copy()
     T[others] = np.minimum(T[others] + amount * weights / weights.sum(), upper[others])
+    return T
+
+
+def extended(prep, w0: np.ndarray, phase: int, node: int) -> tuple[np.ndarray, list[int]] | None:
+    """A finite start from solves of the horizon cut inside phase ``phase``.
+
+    Parameters
+    ----------
+    prep : Prepared
+    w0 : ndarray, shape (layout.size,)
+        The guess; its controls fill the steps cut off.
+    phase : int
+        The phase the guess's rollout fails in.
+    node : int
+        The first node of that phase (0..N) whose state is not finite.
+
+    Returns
+    -------
+    (ndarray, list of int) or None
+        The start on the whole horizon (J finite) and the step counts of
+        the prefixes solved; None where no prefix of growing length gives
+        one (a prefix's start or solve not finite, or no progress).
+    """
+    from .api import solve  # (the solve path calls this module)
+
+    layout = prep.layout
+    N = int(layout.steps[phase])
+    U0, T0 = layout.split(w0)
+    k, prefixes, controls, durations = max(node // 2, 1), [], None, None
+    while k < N:
+        part = _cut(prep, T0, phase, k)
+        start = part.layout.join(
+            [c[:part.layout.steps[j]] for j, c in enumerate(U0 if controls is None else controls)],
+            None if durations is None else _scaled(durations, phase, k / N))
+        with np.errstate(all="ignore"):
+            if not np.isfinite(part.layout.cost(start)):
+                return None
+        res = solve(part, method=prep.method, init=None if controls is None else start)
+        prefixes.append(k)
+        if not np.isfinite(res.cost):
+            return None
+        U, T = part.layout.split(res.w)
+        controls = [u.copy() for u in U0]
+        for j, u in enumerate(U):
+            controls[j][:len(u)] = u
+        durations = _scaled(T, phase, N / k)
+        w = layout.join(controls, durations)
+        with np.errstate(all="ignore"):
+            if np.isfinite(layout.cost(w)):
+                return w, prefixes
+            failure = layout.evaluate(w, gradient=False).failure
+        # half-way to where the padded rollout now fails (its end where only J overflows)
+        name = prep.compiled.phases[phase].name
+        reach = N if failure is None or failure["phase"] != name else int(failure["node"])
+        if reach <= k + 1:
+            return None
+        k = max(k + 1, (k + reach) // 2)
+    return None
+
+
+def _cut(prep, T0: np.ndarray, phase: int, k: int):
+    """``prep`` with phase ``phase`` cut to its first ``k`` steps (same step h;
+    its duration and bounds scaled), no hard constraints."""
+    import copy
+
+    layout = prep.layout
+    N = int(layout.steps[phase])
+    steps = list(layout.steps)
+    steps[phase] = k
+    bounds = list(layout.duration_bounds)
+    if bounds[phase] is not None:
+        bounds[phase] = tuple(b * k / N for b in bounds[phase])
+    part = copy.copy(prep)
+    part.layout = layout.restart(steps=steps, durations=_scaled(T0, phase, k / N),
+                                 duration_bounds=bounds)
+    part.hard = None
+    return part
+
+
+def _scaled(T: np.ndarray, phase: int, factor: float) -> np.ndarray:
+    """Durations ``T`` with phase ``phase``'s multiplied by ``factor``."""
+    T = np.array(T, float)
+    T[phase] *= factor
     return T

@@ -125,13 +125,41 @@ def test_a_finite_guess_is_not_touched():
     assert finite_start(prep, w0) is None
 
 
-def test_no_rule_for_a_fixed_duration():
-    prep = prepare(problem_from_dict(runaway(optimize=False)))
-    w0 = prep.layout.initial()
+@pytest.fixture(scope="module")
+def fixed():
+    """The runaway with both durations fixed (1.0 s + 1.5 s): no duration to shorten."""
+    return prepare(problem_from_dict(runaway(optimize=False)))
+
+
+def test_a_fixed_duration_is_not_shortened(fixed):
+    w0 = fixed.layout.initial()
     with np.errstate(all="ignore"):
-        assert not np.isfinite(prep.layout.cost(w0))
-    assert finite_start(prep, w0) is None
-    assert shortened(prep.layout, w0, 1) is None
+        assert not np.isfinite(fixed.layout.cost(w0))
+    assert shortened(fixed.layout, w0, 1) is None
+
+
+def test_a_fixed_duration_starts_from_a_solved_prefix(fixed):
+    layout = fixed.layout
+    w0 = layout.initial()
+    w, note = finite_start(fixed, w0)
+    U, T = layout.split(w)
+    assert np.array_equal(T, layout.split(w0)[1])
+    # the guess's rollout fails at node 9 of the runaway phase: a prefix of 4 steps,
+    # solved, then the rest of the phase at u = 0
+    assert "first 4 of 10 steps" in note
+    assert np.array_equal(U[1][4:], np.zeros((STEPS - 4, 1)))
+    J = reference_cost(w[:2 * STEPS], (1.0, 1.5))
+    assert np.isfinite(J) and layout.cost(w) == pytest.approx(J, rel=1e-12)
+    # the solve from it reaches the minimum scipy finds, from it and from a start
+    # of its own (x driven to 0 over the calm phase: u = -1 there)
+    res = solve(fixed, init=w)
+    assert res.success, res.message
+    assert res.cost < layout.cost(w)
+    own = np.concatenate([-np.ones(STEPS), np.zeros(STEPS)])
+    for start in (w[:2 * STEPS], own):
+        ref = minimize(reference_cost, start, args=((1.0, 1.5),), method="BFGS",
+                       options={"gtol": 1e-10})
+        assert res.cost == pytest.approx(ref.fun, rel=1e-8)
 
 
 def test_without_a_horizon_only_the_failing_phase_moves():
