@@ -53,13 +53,28 @@ region where the linearisation at x0 holds within a few steps.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 #: Shares s of the way to the lower bound tried, in order (see the module's text).
 SHARES = tuple(j / 8 for j in range(1, 9))
 
 
-def finite_start(prep, w0: np.ndarray) -> tuple[np.ndarray, str] | None:
+class Start(NamedTuple):
+    """A replaced start: the decision vector, how it was found, and by which rule."""
+
+    #: The start, shape (layout.size,), its J finite.
+    w: np.ndarray
+    #: A sentence for the result's message: where the guess failed, what replaced it.
+    note: str
+    #: "shortened" (the failing phase's duration) or "prefix" (the horizon extended).
+    rule: str
+    #: Iterations of the solves the rule ran (0 for "shortened").
+    nit: int = 0
+
+
+def finite_start(prep, w0: np.ndarray) -> Start | None:
     """A finite start in place of ``w0`` where ``w0``'s rollout is not finite.
 
     Parameters
@@ -71,11 +86,10 @@ def finite_start(prep, w0: np.ndarray) -> tuple[np.ndarray, str] | None:
 
     Returns
     -------
-    (ndarray, str) or None
-        The replacement start (same layout, its J finite) and a sentence
-        saying how it was found, for the result's message; None where
-        ``w0``'s J is finite (nothing to replace) or no rule gives a finite
-        start.
+    Start or None
+        The replacement start (same layout, its J finite), a sentence
+        saying how it was found and the rule's name; None where ``w0``'s J
+        is finite (nothing to replace) or no rule gives a finite start.
     """
     layout = prep.layout
     with np.errstate(all="ignore"):
@@ -93,13 +107,14 @@ def finite_start(prep, w0: np.ndarray) -> tuple[np.ndarray, str] | None:
         grown = extended(prep, w0, phase, int(failure["node"]))
         if grown is None:
             return None
-        w, prefixes = grown
+        w, prefixes, nit = grown
         with np.errstate(all="ignore"):
             f = layout.cost(w)
         N = int(layout.steps[phase])
-        return w, (f"{where}; started instead from the solution of that phase cut to its first "
-                   + " then ".join(str(k) for k in prefixes) + f" of {N} steps, the steps cut "
-                   f"off at the guess's controls (J {f:.6g})")
+        return Start(w, f"{where}; started instead from the solution of that phase cut to its "
+                     "first " + " then ".join(str(k) for k in prefixes) + f" of {N} steps "
+                     f"({nit} iterations), the steps cut off at the guess's controls "
+                     f"(J {f:.6g})", "prefix", nit)
     w, T = found
     with np.errstate(all="ignore"):
         f = layout.cost(w)
@@ -107,7 +122,7 @@ def finite_start(prep, w0: np.ndarray) -> tuple[np.ndarray, str] | None:
     note = (f"{where}; started instead with that phase's duration shortened to {T[phase]:.6g} s"
             + (f" (the time moved to {', '.join(repr(n) for n in moved)})" if moved else "")
             + f", of eight durations towards its lower bound the one of least J ({f:.6g})")
-    return w, note
+    return Start(w, note, "shortened")
 
 
 def shortened(layout, w0: np.ndarray, phase: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -181,7 +196,8 @@ def _give(T: np.ndarray, amount: float, others: list[int], upper: np.ndarray):
     return T
 
 
-def extended(prep, w0: np.ndarray, phase: int, node: int) -> tuple[np.ndarray, list[int]] | None:
+def extended(prep, w0: np.ndarray, phase: int,
+             node: int) -> tuple[np.ndarray, list[int], int] | None:
     """A finite start from solves of the horizon cut inside phase ``phase``.
 
     Parameters
@@ -196,9 +212,9 @@ def extended(prep, w0: np.ndarray, phase: int, node: int) -> tuple[np.ndarray, l
 
     Returns
     -------
-    (ndarray, list of int) or None
-        The start on the whole horizon (J finite) and the step counts of
-        the prefixes solved; None where no prefix of growing length gives
+    (ndarray, list of int, int) or None
+        The start on the whole horizon (J finite), the step counts of the
+        prefixes solved and their iterations; None where no prefix of growing length gives
         one (a prefix's start or solve not finite, or no progress).
     """
     from .api import solve  # (the solve path calls this module)
@@ -206,7 +222,7 @@ def extended(prep, w0: np.ndarray, phase: int, node: int) -> tuple[np.ndarray, l
     layout = prep.layout
     N = int(layout.steps[phase])
     U0, T0 = layout.split(w0)
-    k, prefixes, controls, durations = max(node // 2, 1), [], None, None
+    k, prefixes, controls, durations, nit = max(node // 2, 1), [], None, None, 0
     while k < N:
         part = _cut(prep, T0, phase, k)
         start = part.layout.join(
@@ -217,6 +233,7 @@ def extended(prep, w0: np.ndarray, phase: int, node: int) -> tuple[np.ndarray, l
                 return None
         res = solve(part, method=prep.method, init=None if controls is None else start)
         prefixes.append(k)
+        nit += int(res.nit)
         if not np.isfinite(res.cost):
             return None
         U, T = part.layout.split(res.w)
@@ -227,7 +244,7 @@ def extended(prep, w0: np.ndarray, phase: int, node: int) -> tuple[np.ndarray, l
         w = layout.join(controls, durations)
         with np.errstate(all="ignore"):
             if np.isfinite(layout.cost(w)):
-                return w, prefixes
+                return w, prefixes, nit
             failure = layout.evaluate(w, gradient=False).failure
         # half-way to where the padded rollout now fails (its end where only J overflows)
         name = prep.compiled.phases[phase].name

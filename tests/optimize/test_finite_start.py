@@ -86,7 +86,8 @@ def test_the_runaway_phase_is_shortened_on_the_horizon(prep):
     w0 = layout.initial()
     found = finite_start(prep, w0)
     assert found is not None
-    w, note = found
+    w, note = found.w, found.note
+    assert found.rule == "shortened" and found.nit == 0
     U, T = layout.split(w)
     assert np.isfinite(layout.cost(w))
     assert all(np.array_equal(u, np.zeros_like(u)) for u in U)  # the controls stay the guess
@@ -107,7 +108,7 @@ def test_the_runaway_phase_is_shortened_on_the_horizon(prep):
 
 
 def test_the_solve_from_it_reaches_the_minimum(prep):
-    w, _ = finite_start(prep, prep.layout.initial())
+    w = finite_start(prep, prep.layout.initial()).w
     res = solve(prep, init=w)
     assert res.success, res.message
     # the runaway phase at its lower bound: each shorter second of it costs
@@ -141,7 +142,9 @@ def test_a_fixed_duration_is_not_shortened(fixed):
 def test_a_fixed_duration_starts_from_a_solved_prefix(fixed):
     layout = fixed.layout
     w0 = layout.initial()
-    w, note = finite_start(fixed, w0)
+    start = finite_start(fixed, w0)
+    assert start.rule == "prefix" and start.nit > 0
+    w, note = start.w, start.note
     U, T = layout.split(w)
     assert np.array_equal(T, layout.split(w0)[1])
     # the guess's rollout fails at node 9 of the runaway phase: a prefix of 4 steps,
@@ -166,7 +169,7 @@ def test_without_a_horizon_only_the_failing_phase_moves():
     prep = prepare(problem_from_dict(runaway(horizon=None)))
     layout = prep.layout
     w0 = layout.initial()
-    w, note = finite_start(prep, w0)
+    w, note = finite_start(prep, w0)[:2]
     T0, T = layout.split(w0)[1], layout.split(w)[1]
     assert T[0] == T0[0] and T[1] < T0[1]
     assert np.isfinite(layout.cost(w))
