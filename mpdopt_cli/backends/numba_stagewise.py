@@ -19,11 +19,10 @@ with the very same arithmetic):
     derivatives (:func:`~mpdopt_cli.symbolic.compile.second_order_source`),
     so nothing is differenced.  The adjoint also gives λ_k and dJ/du_k.
     ``stage_data_real_seeded`` takes per-node seeds ∂/∂x_k of extra terms
-    of J (hard constraints' node terms) into that adjoint.
-``stage_data`` (the reference)
-    The same outputs from complex steps (ε = 1e-30): one complex RK4 step
-    and its adjoint per column.  Exact to round-off too, 3-5× slower; tests
-    hold the two together.
+    of J (hard constraints' node terms) into that adjoint.  The tests hold
+    it to a reference from complex steps (ε = 1e-30, one complex RK4 step
+    and its adjoint per column), compiled from the tests' own template
+    beside this module (``tests/backends/reference_kernels.py``).
 ``riccati`` (:mod:`.riccati`, the same for every model)
     The backward recursion of the stagewise Newton step (Dunn & Bertsekas,
     JOTA 1989): the quadratic model Σ_k g_kᵀδu_k + ½ [δx; δu]ᵀ∇²H_k[δx; δu]
@@ -57,11 +56,67 @@ from ..symbolic.codegen import source_hash
 from ..symbolic.compile import second_order_source
 from .numba_backend import body_aliases, phase_bodies, residual_offsets, rk4_step
 from .riccati import sized_riccati
-from .stage_kernels import congruence_source, real_source, reference_source, reset_source
+from .stage_kernels import congruence_source, real_source, reset_source
+from .tableau import RK4
+from .templates import render
+
+
+def stage_data_source(model, name: str = "stage_data_real", phase_kernel: str = "stage_real"
+                      ) -> str:
+    """``{name}_seeded`` and ``{name}``: a per-phase stage kernel over all phases backwards.
+
+    ``{phase_kernel}_{i}`` is called for every phase i (unrolled, like
+    ``sweep``), the resets' kernels between phases.  The method's is
+    ``stage_data_real`` over ``stage_real_i``; the tests build their
+    complex-step reference with the same horizon.
+    """
+    P = len(model.phases)
+    resets = reset_phases(model)
+    # with resets, the steps that end a phase before one keep their own
+    # tangents in Apre, Bpre (P, na, na) and (P, na, m), row i for phase i
+    pre = ", Apre, Bpre" if resets else ""
+    data = []
+    # seed (nodes, n): ∂/∂x of node terms of J at every node (rows as X),
+    # entering the adjoint; the unseeded form passes zeros
+    data += ['@njit(cache=True, error_model="numpy")',
+             f"def {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, seed{pre}):",
+             "    lam = np.zeros(X.shape[1])"]
+    if resets:
+        data += ["    n = X.shape[1]", "    R = np.empty(n)", "    Rx = np.empty((n, n))",
+                 "    Rt = np.empty(n)", "    lamp = np.empty(n)"]
+    for i in range(P - 1, -1, -1):
+        # the phase index as np.int64: a bare literal would make numba
+        # compile the shared kernel once per index
+        data += [f"    a, b = offs[{i}], offs[{i + 1}]",
+                 f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, ts, lam, "
+                 f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}), "
+                 f"seed[a + {i}:b + {i + 1}])"]
+        if i + 1 in resets:  # phase i's last step maps through phase i+1's reset
+            data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i + 1)),
+                     f"    reset_compose_{i + 1}(X[b + {i}], U[b], p, tsw, b - 1, A, B, H, gx, "
+                     f"Rx, Rt, lamp, Apre[{i}], Bpre[{i}])"]
+        if i in resets:
+            data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i)),
+                     f"    reset_adjoint_{i}(X[a + {i - 1}], U[a], p, tsw, lam, R, Rx, Rt, "
+                     "lamp)"]
+    data += ["    return lam", "", ""]
+    if resets:
+        data += ['@njit(cache=True, error_model="numpy")',
+                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts, Apre, Bpre):",
+                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
+                 "np.zeros(X.shape), Apre, Bpre)", "", ""]
+    else:
+        data += ['@njit(cache=True, error_model="numpy")',
+                 # ts, the absolute start time, last and optional: callers
+                 # that predate it keep their signature
+                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
+                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
+                 "np.zeros(X.shape))", "", ""]
+    return "\n".join(data)
 
 
 def _horizon_source(model) -> str:
-    """``stage_data`` and ``rollout`` over all phases (unrolled, like ``sweep``).
+    """``stage_data_real`` and ``rollout`` over all phases (unrolled, like ``sweep``).
 
     The start state ``x0``, the start time ``ts`` (a float) and the step
     counts (``offs``) are run-time inputs: a restarted problem runs the same
@@ -70,52 +125,10 @@ def _horizon_source(model) -> str:
     P = len(model.phases)
     r = residual_offsets(model)
     resets = reset_phases(model)
-    # with resets, the steps that end a phase before one keep their own
-    # tangents in Apre, Bpre (P, na, na) and (P, na, m), row i for phase i
-    pre = ", Apre, Bpre" if resets else ""
-    data = []
-    # the real kernel and its complex-step reference, each over all phases backwards
-    for name, phase_kernel in (("stage_data", "stage_data"), ("stage_data_real", "stage_real")):
-        # seed (nodes, n): ∂/∂x of node terms of J at every node (rows as X),
-        # entering the adjoint; the unseeded form passes zeros
-        data += ['@njit(cache=True, error_model="numpy")',
-                 f"def {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, seed{pre}):",
-                 "    lam = np.zeros(X.shape[1])"]
-        if resets:
-            data += ["    n = X.shape[1]", "    R = np.empty(n)", "    Rx = np.empty((n, n))",
-                     "    Rt = np.empty(n)", "    lamp = np.empty(n)"]
-        for i in range(P - 1, -1, -1):
-            # the phase index as np.int64: a bare literal would make numba
-            # compile the shared kernel once per index
-            data += [f"    a, b = offs[{i}], offs[{i + 1}]",
-                     f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, ts, lam, "
-                     f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}), "
-                     f"seed[a + {i}:b + {i + 1}])"]
-            if i + 1 in resets:  # phase i's last step maps through phase i+1's reset
-                data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i + 1)),
-                         f"    reset_compose_{i + 1}(X[b + {i}], U[b], p, tsw, b - 1, A, B, H, gx, "
-                         f"Rx, Rt, lamp, Apre[{i}], Bpre[{i}])"]
-            if i in resets:
-                data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i)),
-                         f"    reset_adjoint_{i}(X[a + {i - 1}], U[a], p, tsw, lam, R, Rx, Rt, "
-                         "lamp)"]
-        data += ["    return lam", "", ""]
-        if resets:
-            data += ['@njit(cache=True, error_model="numpy")',
-                     f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts, Apre, Bpre):",
-                     f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
-                     "np.zeros(X.shape), Apre, Bpre)", "", ""]
-        else:
-            data += ['@njit(cache=True, error_model="numpy")',
-                     # ts, the absolute start time, last and optional: callers
-                     # that predate it keep their signature
-                     f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
-                     f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
-                     "np.zeros(X.shape))", "", ""]
     roll = ['@njit(cache=True, error_model="numpy")',
             "def rollout(x0, ts, Ub, Xb, kff, Kfb, alpha, p, T, dT, offs, lo, hi, tw, Un, X, res):",
-            f"    n = {model.n}", f"    m = {model.m}", "    ub = np.empty((1, m))",
-            "    xs = np.empty(n)", "    ks = np.empty((4, n))",
+            "    n = X.shape[1]", "    m = Un.shape[1]", "    ub = np.empty((1, m))",
+            "    xs = np.empty(n)", f"    ks = np.empty(({RK4.stages}, n))",
             "    J = 0.0", "    t0 = ts"]
     if resets:
         roll += ["    R = np.empty(n)", "    Rx = np.empty((n, n))", "    Rt = np.empty(n)"]
@@ -149,7 +162,9 @@ def _horizon_source(model) -> str:
             "    t0 = te",
         ]
     roll.append("    return J")
-    return "\n".join(data) + "\n\n\n" + "\n".join(roll) + "\n"
+    # n and m as literals of the rollout, as in the kernels
+    rollout = render("\n".join(roll) + "\n", {"n": model.n, "m": model.m})
+    return stage_data_source(model) + "\n\n\n" + rollout
 
 
 def reset_phases(model) -> list[int]:
@@ -186,8 +201,8 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
     congruences = "".join(congruence_source(name, len(active[name]), n + nth + m)
                           for j in own for name in (f"hess_{j}", f"point_hess_{j}"))
     congruences += body_aliases(["_congruence_hess", "_congruence_point_hess"], bodies)
-    phases = "".join(reference_source(j, n, m, nth) + real_source(j, n, m, nth) for j in own)
-    phases += "\n" + body_aliases(["stage_data", "stage_real"], bodies)
+    phases = "".join(real_source(j, n, m, nth) for j in own)
+    phases += "\n" + body_aliases(["stage_real"], bodies)
     # per reset (each its own R and curvature; a handful of lines each)
     for i in resets:
         phases += congruence_source(f"reset_hess_{i}", len(active[f"reset_hess_{i}"]), n + nth + m)

@@ -17,9 +17,6 @@ become literals of the rendered source, RK4's coefficients come from
 ``REAL``
     ``stage_real_i``: A, B, ∇²H and the duration terms of every step of
     phase ip in one real pass per step (what the method uses).
-``REFERENCE``
-    ``stage_data_i``: the same from complex steps through one RK4 step and
-    its adjoint per column (the tests' reference).
 ``CONGRUENCE``
     ``_congruence___NAME__``: out += D_aᵀ H D_a on the active block of the
     Hessian ``__NAME__`` (rendered once per Hessian function of a body).
@@ -45,11 +42,6 @@ def _stage_fragments(tableau: ButcherTableau) -> dict:
                 KCSUM=tableau.weighted_sum("Kc[0, {s}, j]", {3: "\n" + " " * 26}))
 
 
-def reference_source(i: int, n: int, m: int, nth: int, tableau: ButcherTableau = RK4) -> str:
-    """``REFERENCE`` rendered for body ``i``."""
-    return render(REFERENCE, {"n": n, "m": m, "nth": nth}, I=i, **tableau.fragments())
-
-
 def real_source(i: int, n: int, m: int, nth: int, tableau: ButcherTableau = RK4) -> str:
     """``REAL`` rendered for body ``i``."""
     return render(REAL, {"n": n, "m": m, "nth": nth}, I=i, **_stage_fragments(tableau))
@@ -65,118 +57,10 @@ def reset_source(i: int, n: int, m: int, nth: int) -> str:
     return render(RESET, {"n": n, "m": m, "nth": nth}, I=i, IP=i - 1)
 
 
-REFERENCE = """
-@njit(cache=True, error_model="numpy", inner=True)
-def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
-    # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
-    # phase durations; ts: the horizon's absolute start time; ip: the phase's index (a run-time input, so that the
-    # phases sharing this body share its compiled code too).  nth: 0, or P when the durations are states of the
-    # recursion (directions and rows ordered x, T, u).  lam (n,): the adjoint
-    # just after the phase's end, before its point-cost jump; overwritten
-    # with the adjoint at the phase's start.  seed (N+1, n): ∂/∂x of extra terms of J
-    # at the phase's nodes (the node terms of hard constraints; zeros without),
-    # added to the adjoint at each node, so gu, λ and λᵀ∇²F include them.
-    N = U.shape[0]
-    n = X.shape[1]
-    m = U.shape[1]
-    nth = A.shape[1] - n  # a literal of the module: its branches fold
-    na = n + nth
-    eps = 1e-30
-    cdt = np.complex128
-    pc = p.astype(cdt)
-    Tc = np.empty(T.shape[0], cdt)
-    gth = np.empty(max(nth, 1), cdt)
-    xc = np.empty(n, cdt)
-    uc = np.empty((1, m), cdt)
-    Xc = np.empty((2, n), cdt)
-    S = np.empty((1, __STAGES__, n), cdt)
-    Kc = np.empty((1, __STAGES__, n), cdt)
-    Ls = np.empty((1, __STAGES__), cdt)
-    lamc = np.empty(n, cdt)
-    gUc = np.empty((1, m), cdt)
-    Phx = np.empty(n, cdt)
-    Phu = np.empty(m, cdt)
-    lam_new = np.empty(n)
-    # backward_ws___I__'s work arrays, allocated once for all steps
-    w_pw = np.empty(p.shape[0] + n + 1, cdt)
-    w_gk = np.empty(m, cdt)
-    w_kbar = np.empty((__STAGES__, n), cdt)
-    w_Xb = np.empty(n, cdt)
-    w_lam = np.empty(n, cdt)
-    for k in range(N - 1, -1, -1):
-        for d in range(na + m):
-            for j in range(T.shape[0]):
-                Tc[j] = T[j]
-            for j in range(n):
-                xc[j] = X[k, j]
-            for r in range(m):
-                uc[0, r] = U[k, r]
-            if d < n:
-                xc[d] += 1j * eps
-            elif d < na:
-                Tc[d - n] += 1j * eps
-            else:
-                uc[0, d - na] += 1j * eps
-            # h = T_i / N_i, the step's start t0_i + k h, the phase's end t0_i + T_i
-            t0c = ts + 0.0 * Tc[0]
-            for j in range(ip):
-                t0c += Tc[j]
-            hc = Tc[ip] / N
-            tk = t0c + k * hc
-            tec = t0c + Tc[ip]
-            forward___I__(xc, uc, pc, tk, hc, Xc, S, Kc, Ls)
-            for j in range(n):
-                col = Xc[1, j].imag / eps
-                if d < na:
-                    A[k, j, d] = col
-                else:
-                    B[k, j, d - na] = col
-            for j in range(n):
-                lamc[j] = lam[j] + seed[k + 1, j]
-            for r in range(m):
-                gUc[0, r] = 0.0
-            eb = 0.0 * Tc[0]
-            if k == N - 1:
-                eb = point_grad___I__(Xc[1], uc[0], pc, tec, Phx, Phu)
-                for j in range(n):
-                    lamc[j] += Phx[j]
-            hb, sb = backward_ws___I__(S, Kc, Ls, uc, pc, tk, hc, lamc, gUc, True, w_pw, w_gk,
-                                     w_kbar, w_Xb, w_lam)
-            if k == N - 1:
-                for r in range(m):
-                    gUc[0, r] += Phu[r]
-            # ∂H_k/∂T_j through h (j = i), the step's start (j <= i) and the end time
-            for j in range(nth):
-                g = 0.0 * Tc[0]
-                if j == ip:
-                    g += (hb + k * sb) / N
-                elif j < ip:
-                    g += sb
-                if j <= ip:
-                    g += eb
-                gth[j] = g
-            for j in range(n):
-                H[k, j, d] = lamc[j].imag / eps
-            for j in range(nth):
-                H[k, n + j, d] = gth[j].imag / eps
-            for r in range(m):
-                H[k, na + r, d] = gUc[0, r].imag / eps
-            if d == 0:
-                for j in range(n):
-                    lam_new[j] = lamc[j].real
-                for r in range(m):
-                    gu[k, r] = gUc[0, r].real
-                for j in range(nth):
-                    gx[k, n + j] = gth[j].real
-        for j in range(n):
-            lam[j] = lam_new[j]
-    for j in range(n):  # the start node's seed (the previous phase's end: the same state)
-        lam[j] += seed[0, j]
-"""
 REAL = """
 @njit(cache=True, error_model="numpy", inner=True)
 def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
-    # stage_data___I__ in real arithmetic, from the symbolic second derivatives.
+    # The stage data of phase ip in real arithmetic, from the symbolic second derivatives.
     # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
     # Per step: the RK4 stages forward with their Jacobians, carried as
     # tangents D_s = dq_s/dv; the step's adjoint back (backward___I__'s

@@ -11,6 +11,7 @@ import re
 import numpy as np
 import pytest
 
+from backends import reference_kernels
 from helpers import PENDULUM_PHASE, prepared, random_w
 from mpdopt_cli.backends import numba_backend, numba_stagewise
 from mpdopt_cli.optimize import ddp
@@ -57,11 +58,17 @@ def test_each_kernel_is_defined_once_per_body(different, bodies):
                 assert f"\n{name}_{i} = {name}_{bodies[i]}\n" in sweep
     for nth in (0, P):
         stage = numba_stagewise.module_source(compiled, "mpdopt_gen_x", nth)
-        for name in ("stage_real", "stage_data", "_congruence_hess", "_congruence_point_hess",
+        for name in ("stage_real", "_congruence_hess", "_congruence_point_hess",
                      "hess", "point_hess"):
             assert _defs(stage, name) == own, name
         assert "stage_real_5 = stage_real_0" in stage
         compile(stage, "<generated>", "exec")  # valid Python as a whole
+        # the complex-step reference is the tests' own module, not the method's
+        assert _defs(stage, "stage_data") == 0
+        ref = reference_kernels.module_source(compiled, "mpdopt_ddp_x", nth)
+        assert _defs(ref, "stage_data") == own
+        assert "stage_data_5 = stage_data_0" in ref
+        compile(ref, "<reference>", "exec")
     compile(sweep, "<generated>", "exec")
 
 

@@ -20,6 +20,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from backends import reference_kernels
 from mpdopt_cli.backends import numba_backend, numba_stagewise, riccati, stage_kernels
 from mpdopt_cli.backends.tableau import RK4, ButcherTableau, stage_select
 from mpdopt_cli.backends.templates import render
@@ -30,7 +31,7 @@ from mpdopt_cli.symbolic.model import build_model
 #: Every template and the sizes it takes as literals.
 TEMPLATES = {
     "_KERNELS": numba_backend._KERNELS, "_BACKWARD_WS": numba_backend._BACKWARD_WS,
-    "REFERENCE": stage_kernels.REFERENCE, "REAL": stage_kernels.REAL,
+    "REFERENCE": reference_kernels.REFERENCE, "REAL": stage_kernels.REAL,
     "CONGRUENCE": stage_kernels.CONGRUENCE, "RESET": stage_kernels.RESET,
 }
 
@@ -77,7 +78,7 @@ def redefined(source: str) -> list[str]:
 def _rendered(n: int, m: int, nth: int) -> dict[str, str]:
     """Each template rendered for body 1 (phase 1 for the reset) at these sizes."""
     return {"_KERNELS": numba_backend.kernels_source(1, n, m),
-            "REFERENCE": stage_kernels.reference_source(1, n, m, nth),
+            "REFERENCE": reference_kernels.reference_source(1, n, m, nth),
             "REAL": stage_kernels.real_source(1, n, m, nth),
             "CONGRUENCE": stage_kernels.congruence_source("hess_1", 2, n + nth + m),
             "RESET": stage_kernels.reset_source(1, n, m, nth),
@@ -149,6 +150,9 @@ def test_generated_modules_compile_and_name_nothing_undefined(data):
         compile(stage, "<stagewise>", "exec")
         assert undefined_names(stage) == set()
         assert redefined(stage) == []
+        ref = reference_kernels.module_source(compiled, "mpdopt_ddp_x", nth)
+        compile(ref, "<reference>", "exec")
+        assert undefined_names(ref) == set()
     if data is LARGE:
         assert "def reset_compose_1(" in stage
 

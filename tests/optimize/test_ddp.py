@@ -11,6 +11,7 @@ kernels are compiled.
 import numpy as np
 import pytest
 
+from backends.reference_kernels import reference_module
 from helpers import complex_step_gradient, prepared, problem_dict, random_w
 from mpdopt_cli import prepare, solve
 from mpdopt_cli.errors import ProblemError
@@ -138,7 +139,7 @@ def test_real_stage_kernel_is_the_complex_step_kernel(case):
     real = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.gx)]
     cplx = [np.zeros_like(a) for a in real]
     lam_real = kern.module.stage_data_real(X, U, p, T, kern.offs, *real)
-    lam_cplx = kern.module.stage_data(X, U, p, T, kern.offs, *cplx)
+    lam_cplx = reference_module(kern).stage_data(X, U, p, T, kern.offs, *cplx)
     for a, b in zip(real + [lam_real], cplx + [lam_cplx]):
         assert np.max(np.abs(a - b)) <= 1e-12 * max(np.max(np.abs(b)), 1e-300)
     # a Hessian, not zeros on both sides (and the duration rows where they are states)

@@ -22,6 +22,7 @@ from test_constraints_lq import QX, double_integrator  # noqa: E402
 from test_constraints_lq import N as N_LQ  # noqa: E402
 from test_constraints_lq import T as T_LQ  # noqa: E402
 
+from backends.reference_kernels import reference_module  # noqa: E402
 from mpdopt_cli import api  # noqa: E402
 from mpdopt_cli.optimize import ddp  # noqa: E402
 from mpdopt_cli.spec import problem_from_dict  # noqa: E402
@@ -193,10 +194,10 @@ def test_seeded_stage_data_matches_its_complex_step_reference(nonlinear):
     kern.rollout(U.copy(), X, 0.0, T, p, -inf, inf, U, X)
     seed = np.random.default_rng(5).normal(size=(kern.nodes, n))
     outs = []
-    for name in ("stage_data_real_seeded", "stage_data_seeded"):
+    for kernel in (kern.module.stage_data_real_seeded, reference_module(kern).stage_data_seeded):
         bufs = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.gx)]
         bufs[0][:] = kern.A  # the durations' rows (none here) as the kernels keep them
-        lam = getattr(kern.module, name)(X, U, p, T, kern.offs, *bufs, 0.0, seed)
+        lam = kernel(X, U, p, T, kern.offs, *bufs, 0.0, seed)
         outs.append((lam, *bufs))
     for a, b in zip(*outs):
         assert np.allclose(a, b, rtol=1e-9, atol=1e-9)
