@@ -27,17 +27,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
-import sympy
 
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.result import Result
 
 if TYPE_CHECKING:
+    import sympy
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
 # matplotlib and PIL are imported by the drawing code only: checking the
-# animation table (``plan_animation``, run by ``mpdopt check``) needs neither.
+# animation table (``plan_animation``, run by ``mpdopt check``) needs neither;
+# sympy by the table's check only, so importing the reporters (which every
+# command that writes a folder does) costs none of the three.
 
 ANIMATION_NAME = "animation.gif"
 ROOT = "output.animation"
@@ -105,6 +107,8 @@ class AnimationPlan:
 def _numeric(expr: sympy.Expr, args: list[sympy.Symbol],
              subs: Mapping[sympy.Symbol, float]) -> Callable:
     """``expr`` with parameters substituted, as f(t, x) -> array (K,)."""
+    import sympy
+
     expr = expr.subs(subs)
     fn = sympy.lambdify(args, expr, modules="numpy")
 
@@ -153,6 +157,8 @@ def plan_animation(table: Any, state_names: list[str], parameters: Mapping[str, 
     ProblemError
         A key path like ``output.animation.points.wheel[0]`` and what is wrong.
     """
+    import sympy
+
     t_sym = sympy.Symbol("t")
     states = [sympy.Symbol(s) for s in state_names]
     names: dict[str, sympy.Expr] = {s: sym for s, sym in zip(state_names, states)}

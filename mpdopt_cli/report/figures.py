@@ -28,7 +28,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.transforms import blended_transform_factory
+from matplotlib.transforms import blended_transform_factory, offset_copy
 
 from mpdopt_cli.report.csv import has_constraints
 from mpdopt_cli.result import Result
@@ -189,11 +189,30 @@ def fit_layout(fig: Figure) -> None:
         if box is not None:
             bottom += box.height / dpi + PAD_IN
             # "outside lower center": under the axes, at the figure's foot.
+            legend.set_loc("lower center")
             legend.set_bbox_to_anchor((0.5, PAD_IN / height), transform=fig.transFigure)
-            legend._loc = 8  # lower center
     gaps = [float(below[k] + above[k + 1]) for k in range(len(axes) - 1)]
     gap = 2 * PAD_IN + max(gaps, default=0.0)
-    _place(fig, PAD_IN + float(left), PAD_IN + float(right), top, bottom, gap)
+    fig._mpdopt_layout = [PAD_IN + float(left), PAD_IN + float(right), top, bottom, gap,
+                          float(above[0])]
+    _place(fig, *fig._mpdopt_layout[:5])
+
+
+def _make_room_above(fig: Figure) -> None:
+    """Lower the top of the axes for text added above the top axes after
+    :func:`fit_layout` (phase names): only their height is measured."""
+    axes, _ = getattr(fig, "_mpdopt_stack", (fig.axes, False))
+    layout = getattr(fig, "_mpdopt_layout", None)
+    if not axes or layout is None:
+        return
+    renderer = fig.canvas.get_renderer()
+    top_of_axes = axes[0].bbox.y1
+    boxes = [_shown(t, renderer) for t in axes[0].texts if not t.get_clip_on()]
+    need = max([0.0] + [(b.y1 - top_of_axes) / fig.dpi for b in boxes if b is not None])
+    if need > layout[5]:
+        layout[2] += need - layout[5]
+        layout[5] = need
+        _place(fig, *layout[:5])
 
 
 def save_figure(fig: Figure, path: Path) -> Path:
@@ -204,7 +223,7 @@ def save_figure(fig: Figure, path: Path) -> Path:
     for late in getattr(fig, "_mpdopt_late", ()):
         late()  # text placed once the axes are in place (phase names)
     if getattr(fig, "_mpdopt_late", None):
-        fit_layout(fig)
+        _make_room_above(fig)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
         fig.savefig(tmp, format="png", dpi=DPI)
@@ -263,12 +282,15 @@ def _phase_names(fig: Figure, ax: Axes, result: Result) -> None:
     """Write each phase's name above ``ax``, centred in its span.
 
     A name that would overlap its left neighbour goes one row higher, so
-    short phases stay readable.
+    short phases stay readable; one that would leave the figure (the first
+    or last phase, short) is moved inwards.  Called once the axes are in
+    place (:func:`save_figure`).
     """
     if len(result.phases) < 2:
         return
     trans = blended_transform_factory(ax.transData, ax.transAxes)
     renderer = fig.canvas.get_renderer()
+    edge = PAD_IN * fig.dpi
     placed: list[list] = []  # per row: the window extents already used
     for phase in result.phases:
         # Halves first: the sum of two huge times would overflow.
@@ -279,7 +301,13 @@ def _phase_names(fig: Figure, ax: Axes, result: Result) -> None:
             text = ax.text(mid, 1.02 + 0.11 * row, _short(phase.name), transform=trans,
                            ha="center", va="bottom", fontsize=8.5, color="0.25",
                            clip_on=False, parse_math=False)
-            box = text.get_window_extent(renderer).expanded(1.08, 1.0)
+            box = text.get_window_extent(renderer)
+            shift = min(0.0, fig.bbox.x1 - edge - box.x1)
+            shift = max(shift, edge - box.x0)
+            if shift:
+                text.set_transform(offset_copy(trans, fig=fig, x=shift, units="dots"))
+                box = text.get_window_extent(renderer)
+            box = box.expanded(1.08, 1.0)
             while len(placed) <= row:
                 placed.append([])
             if row == 3 or not any(box.overlaps(b) for b in placed[row]):

@@ -48,8 +48,8 @@ def _check(fig):
     renderer = fig.canvas.get_renderer()
     frame = fig.bbox
     for text, box in _texts(fig):
-        assert frame.x0 - 1 <= box.x0 and box.x1 <= frame.x1 + 1, text.get_text()
-        assert frame.y0 - 1 <= box.y0 and box.y1 <= frame.y1 + 1, text.get_text()
+        assert frame.x0 - 1 <= box.x0 and box.x1 <= frame.x1 + 1, text
+        assert frame.y0 - 1 <= box.y0 and box.y1 <= frame.y1 + 1, text
     axes = [ax for ax in fig.axes if ax.axison]
     for ax in axes:
         own = [ax.yaxis.get_tightbbox(renderer), ax.xaxis.get_tightbbox(renderer)]
@@ -109,3 +109,24 @@ def test_phase_names_sit_above_the_top_axes_under_the_title(tmp_path, drawn):
     lo, hi = top.get_ylim()
     u = np.asarray(res.u)[:, 0]
     assert lo <= u.min() and u.max() <= hi
+
+
+def test_many_phase_names_stay_in_the_figure_and_apart(tmp_path, drawn):
+    from mpdopt_cli.result import PhaseResult
+
+    res = make_result()
+    res.phases = [PhaseResult(f"phase number {i} with a long name", i * 0.25,
+                              (i + 1) * 0.25, 1) for i in range(12)]
+    figures.draw_states([(None, res)], tmp_path / "s.png")
+    fig = drawn[-1]
+    _check(fig)  # every name inside the figure
+    renderer = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(renderer) for t in fig.axes[0].texts if t.get_text()]
+    assert len(boxes) == 12
+    # Names sharing a row do not overlap; at most the fourth row is full.
+    rows = {}
+    for box in boxes:
+        rows.setdefault(round(box.y0), []).append(box)
+    for row, members in sorted(rows.items())[:3]:
+        members.sort(key=lambda b: b.x0)
+        assert all(a.x1 <= b.x0 for a, b in zip(members, members[1:])), row
