@@ -126,7 +126,7 @@ def finite_start(prep, w0: np.ndarray) -> Start | None:
 
 
 def shortened(layout, w0: np.ndarray, phase: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """``w0`` with phase ``phase``'s duration moved towards its lower bound, until finite.
+    """``w0`` with phase ``phase``'s duration moved towards its lower bound: the least J of eight.
 
     Parameters
     ----------
@@ -214,8 +214,9 @@ def extended(prep, w0: np.ndarray, phase: int,
     -------
     (ndarray, list of int, int) or None
         The start on the whole horizon (J finite), the step counts of the
-        prefixes solved and their iterations; None where no prefix of growing length gives
-        one (a prefix's start or solve not finite, or no progress).
+        prefixes solved and their iterations; None where no prefix of
+        growing length gives one (a prefix's start or solve not finite, or
+        no progress).
     """
     from .api import solve  # (the solve path calls this module)
 
@@ -232,6 +233,8 @@ def extended(prep, w0: np.ndarray, phase: int,
             if not np.isfinite(part.layout.cost(start)):
                 return None
         res = solve(part, method=prep.method, init=None if controls is None else start)
+        if res.cause == "interrupted":  # a stop meant for the solve, not for this prefix
+            raise KeyboardInterrupt
         prefixes.append(k)
         nit += int(res.nit)
         if not np.isfinite(res.cost):
