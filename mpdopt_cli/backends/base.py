@@ -31,11 +31,6 @@ import numpy as np
 
 from ..symbolic.compile import CompiledModel
 
-#: RK4 stage nodes c_s and weights b_s·6 (classical tableau).
-RK4_C = (0.0, 0.5, 0.5, 1.0)
-RK4_W = (1.0, 2.0, 2.0, 1.0)
-
-
 @dataclass
 class Evaluation:
     """What one sweep returns.

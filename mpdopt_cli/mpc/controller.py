@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import api
+from ..backends.tableau import RK4
 from ..errors import ProblemError, SolverError
 
 
@@ -466,11 +467,14 @@ def _rk4(rhs, x: np.ndarray, u: np.ndarray, p: np.ndarray, t: float, h: float) -
     def f(xs, ts):
         return np.asarray(rhs(xs[None], u[None], p, np.array([ts]))[0][0], float)
 
-    k1 = f(x, t)
-    k2 = f(x + 0.5 * h * k1, t + 0.5 * h)
-    k3 = f(x + 0.5 * h * k2, t + 0.5 * h)
-    k4 = f(x + h * k3, t + h)
-    return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    # RK4's coefficients from its tableau, in the arithmetic of the backends' step
+    c, w, a = RK4.nodes, RK4.weights, RK4.coupling
+    k = f(x, t)
+    acc = w[0] * k
+    for s in range(1, len(w)):
+        k = f(x + a[s] * h * k, t + c[s] * h)
+        acc = acc + w[s] * k
+    return x + h / RK4.denominator * acc
 
 
 def _split(U: np.ndarray, steps: list[int]) -> list[np.ndarray]:

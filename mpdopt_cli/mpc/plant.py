@@ -31,13 +31,15 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ..backends.base import RK4_C, RK4_W
+from ..backends.tableau import RK4
 from ..errors import SolverError
 from ..spec.mpc import plant_values
 
 #: solve_ivp's tolerances for the plant (docs/format.md §8).
 RTOL, ATOL = 1e-9, 1e-12
-_A = (0.0, 0.5, 0.5, 1.0)
+#: RK4's nodes, weights, coupling to the previous stage and denominator
+#: (:data:`~mpdopt_cli.backends.tableau.RK4`), read once.
+_C, _W, _A, _D = RK4.nodes, RK4.weights, RK4.coupling, RK4.denominator
 
 
 class PlantBlowup(SolverError):
@@ -205,15 +207,16 @@ class Plant:
 
     def _rk4(self, x, u, t, h, phase):
         # The classical step of the joined system z = [x; q] (section 2).
+        # RK4's coefficients from its tableau, the arithmetic of the backends' step
         acc = np.zeros_like(x)
         lacc = 0.0
         k_prev = None
-        for s in range(4):
+        for s in range(len(_W)):
             xs = x if s == 0 else x + _A[s] * h * k_prev
-            k_prev, L = self.rhs(xs, u, t + RK4_C[s] * h, phase)
-            acc = acc + RK4_W[s] * k_prev
-            lacc += RK4_W[s] * L
-        return x + h / 6.0 * acc, h / 6.0 * lacc
+            k_prev, L = self.rhs(xs, u, t + _C[s] * h, phase)
+            acc = acc + _W[s] * k_prev
+            lacc += _W[s] * L
+        return x + h / _D * acc, h / _D * lacc
 
     def _dop853(self, x, u, t, h, phase, guard=False):
         from scipy.integrate import solve_ivp
