@@ -22,9 +22,8 @@ import numpy as np
 
 from . import constraints
 from .backends import Layout, make_backend
-from .backends.riccati import shifted_newton_step
 from .errors import ProblemError
-from .optimize import ddp, lbfgs, minimize
+from .optimize import METHODS, lbfgs, minimize
 from .optimize.base import one_scale
 from .status import outcome as method_outcome
 from .result import PhaseResult, Result
@@ -115,11 +114,9 @@ class Prepared:
         start = time.perf_counter()
         self._warmed.add(method)
         one, row = np.ones((1, 1)), np.ones(1)
-        if method == "ddp" and ddp.applicable(self.layout) is None:
-            ddp.stagewise_for(self.layout)  # its constructor runs every kernel once
+        if method == "ddp" and METHODS["ddp"].applicable(self.layout) is None:
+            METHODS["ddp"].warm(self.layout)
             self.quadratic  # noqa: B018  (decides the default stages)
-            if len(self.layout.free):  # the durations' shifted Newton step
-                shifted_newton_step(one, row, 0.0, 1e-4, 1e-20, 1e40, np.empty(1))
         elif method == "lbfgs" and lbfgs._two_loop_compiled is not None:
             lbfgs._two_loop_compiled(one, one, row, row)  # the two-loop recursion
         elif method == "newton-cg":  # complex-step products: the complex sweep
@@ -136,7 +133,7 @@ class Prepared:
     def resolve(self, method: str) -> str:
         """``method``, or for "auto" "ddp" where it applies, else "lbfgs"."""
         if method == "auto":  # the measured winner wherever it applies (bench/results.md)
-            return "ddp" if ddp.applicable(self.layout) is None else "lbfgs"
+            return "ddp" if METHODS["ddp"].applicable(self.layout) is None else "lbfgs"
         return method
 
     @cached_property
@@ -622,11 +619,23 @@ def _constraint_results(prep: Prepared, result: Result, w: np.ndarray, outcome, 
         message, f"constraints_{outcome.reason}"
 
 
+#: The keys of a solve's ``run`` that every method's loop takes
+#: (:func:`~mpdopt_cli.optimize.minimize`); the others are arguments of some methods.
+_LOOP = ("method", "max_iter", "tol", "gtol", "bounds", "stop")
+
+
 def _minimize(layout: Layout, w: np.ndarray, callback, run: dict):
-    """One optimiser run: the stagewise Newton method, or a line-search method."""
-    if run["method"] == "ddp":
-        return ddp.minimize(layout, w, callback=callback, **run)
-    return minimize(layout.fun, w, callback=callback, **run)
+    """One optimiser run of ``run["method"]`` (a key of :data:`~mpdopt_cli.optimize.METHODS`).
+
+    ``run`` holds the arguments of every method (the file's ``line_search``
+    and ``memory`` always have a value): each method gets those it declares.
+    """
+    own = METHODS[run["method"]].arguments
+    extra = set(run) - set(_LOOP) - {k for cls in METHODS.values() for k in cls.arguments}
+    if extra:  # a key no method takes is a mistake of the caller, not an option to drop
+        raise ValueError(f"no optimiser takes {sorted(extra)}")
+    return minimize(layout, w, callback=callback, **{k: run[k] for k in _LOOP},
+                    **{k: v for k, v in run.items() if k in own})
 
 
 def _initial(prep: Prepared, init: Any) -> np.ndarray:

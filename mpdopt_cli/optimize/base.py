@@ -1,16 +1,20 @@
-"""The optimisation loop shared by every method: stop tests, history, result.
+"""The one optimisation loop and the contract of the methods it runs.
 
-A method (:class:`Method` subclass) supplies only a search direction and
-what it learns from an accepted step; this module runs the iteration
+:func:`run` owns everything that is the same for every method: the start
+(cost, gradient, projected gradient; a start that is not finite), the stop
+tests (:class:`StopRule`), the callback after every accepted step, the
+iteration limit, an interrupt, and the result (:class:`OptimizeResult`,
+its status and message from the one table :data:`OUTCOMES`).  A method
+(:class:`Method`) supplies only what differs: its evaluation of the start
+and one accepted step at a time,
 
-    d_k = method.direction(...)        on the free variables (see bounds.py)
-    a_k = line_search(P(x_k + a d_k))  retried once along steepest descent
-    x_{k+1} = P(x_k + a_k d_k)
+    x_0 = P(x0);  f_0, g_0 = method.start(x_0)
+    x_{k+1}, f_{k+1}, g_{k+1} = method.step(state_k)   (or an outcome: a failure)
 
-and stops when the point is first-order stationary (:class:`StopRule`),
-on ``max_iter``, a failed line search, a callback raising ``StopIteration``
-or a ``KeyboardInterrupt``.  Every outcome's status and message come from
-the one table :data:`OUTCOMES`.
+with ``P`` the projection onto the box bounds (bounds.py).  The
+line-search methods are one such method (:mod:`.descent`) over a search
+direction (:class:`Direction`: sd, cg, lbfgs, newton-cg); the stagewise
+Newton method is another (:mod:`.ddp`).
 """
 
 from __future__ import annotations
@@ -21,73 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import ProblemError
 from ..status import OUTCOMES, Status, outcome  # noqa: F401  (re-exported)
 from .bounds import Box
-from .linesearch.base import LineSearch, Ray
-
-
-class OptimizeResult(dict):
-    """The outcome of a minimisation: a dict whose keys are also attributes.
-
-    The same container as scipy's ``OptimizeResult`` (same keys, same
-    printed form), defined here because importing ``scipy.optimize`` alone
-    costs more start-up time than a cached solve spends optimising.
-    """
-
-    #: Keys printed first, in this order (scipy's order); the others follow.
-    _ORDER = ("message", "success", "status", "fun", "funl", "x", "xl", "col_ind", "nit",
-              "lower", "upper", "eqlin", "ineqlin", "converged", "flag", "function_calls",
-              "iterations", "root")
-    #: Keys never printed (redundant with others, as in scipy).
-    _OMIT = frozenset({"slack", "con", "crossover_nit", "_order_keys"})
-
-    def __getattr__(self, name):
-        try:
-            return self[name]
-        except KeyError as e:
-            raise AttributeError(name) from e
-
-    __setattr__ = dict.__setitem__
-    __delattr__ = dict.__delitem__
-
-    def __dir__(self):
-        return list(self.keys())
-
-    def __repr__(self):
-        if not self.keys():
-            return type(self).__name__ + "()"
-        return _format(self, 0, 1)
-
-
-def _rank(item) -> int:
-    name = item[0].lower()
-    order = OptimizeResult._ORDER
-    return order.index(name) if name in order else len(order)
-
-
-def _format(value, indent: int, pad: int) -> str:
-    """scipy's layout of a result: right-aligned keys, values indented under them."""
-    if isinstance(value, dict):
-        width = max(map(len, value.keys())) + pad
-        items = sorted((kv for kv in value.items() if kv[0] not in OptimizeResult._OMIT),
-                       key=_rank)
-        return "\n".join(k.rjust(width) + ": "
-                         + _format(v, width + indent + 2, 0).replace("\n", "\n" + " " * (width + 2))
-                         for k, v in items)
-    with np.printoptions(linewidth=76 - indent, edgeitems=2, threshold=12,
-                         formatter={"float_kind": _float10}):
-        return str(value)
-
-
-def _float10(x) -> str:
-    """A float in exactly ten characters (scipy's result format)."""
-    if np.isposinf(x):
-        return "       inf"
-    if np.isneginf(x):
-        return "      -inf"
-    if np.isnan(x):
-        return "       nan"
-    return np.format_float_scientific(x, precision=3, pad_left=2, unique=False)
+from .result import OptimizeResult
 
 #: Options accepted through ``minimize(..., options=...)`` and their defaults.
 OPTIONS = {
@@ -192,8 +133,6 @@ def one_scale():
         _SCALE.reset(token)
 
 
-#: A number's exponent without its leading zeros (1e-05 -> 1e-5), compiled at import.
-
 
 class Objective:
     """The user's cost with counted calls, working on flat vectors.
@@ -250,6 +189,24 @@ class Objective:
         return f if np.isfinite(f) else np.inf
 
 
+def check_number(value, name: str, *, integer: bool = False, positive: bool = False) -> None:
+    """Bad input unless ``value`` is a finite number >= 0 (an integer, > 0, where asked).
+
+    Raises
+    ------
+    ProblemError
+        Naming ``solver.<name>``.
+    """
+    ok = isinstance(value, (int, np.integer)) if integer else isinstance(
+        value, (int, float, np.integer, np.floating))
+    if isinstance(value, bool) or not ok or not np.isfinite(value) or value < 0 or (
+            positive and value == 0):
+        kind = "a positive integer" if positive else (
+            "a non-negative integer" if integer else "a non-negative number")
+        raise ProblemError(f"`solver.{name}` must be {kind}, got {value!r}",
+                           path=f"solver.{name}")
+
+
 def _scalar(f) -> float:
     a = np.asarray(f, dtype=float)
     if a.size != 1:
@@ -284,11 +241,12 @@ class Step:
     free_new: np.ndarray
 
 
-class Method:
-    """Base class of the search-direction methods.
+class Direction:
+    """Base class of the search directions of the line-search methods.
 
     Subclasses set ``name`` and ``wolfe_c2`` and implement :meth:`direction`;
     those that learn from steps override :meth:`update` and :meth:`restart`.
+    :class:`~mpdopt_cli.optimize.descent.LineSearchMethod` runs them.
 
     Parameters
     ----------
@@ -308,6 +266,8 @@ class Method:
     #: True when the direction carries its own scale, so the trial step is 1
     #: (quasi-Newton and Newton); False for sd and cg (N&W 3.60 instead).
     unit_step = False
+    #: Hessian-vector products used so far (newton-cg counts its own).
+    nhev = 0
 
     def __init__(self, n: int, options: dict, memory: int = 30, hessp=None) -> None:
         self.n = n
@@ -337,151 +297,238 @@ class Method:
         self.fresh = True
 
 
-def run(fun, x0, method: Method, line_search: LineSearch, *, box: Box, max_iter: int,
-        tol: float, gtol: float, callback, fun_only, options: dict,
-        stop: str = "stationary") -> OptimizeResult:
-    """Run the loop; see :func:`mpdopt_cli.optimize.minimize` for the arguments."""
+@dataclass
+class State:
+    """Where the loop stands: the last accepted iterate, as :meth:`Method.step` sees it.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        The iterate (flat, inside the box).
+    f : float
+        The cost at ``x``.
+    g, pg : ndarray, shape (n,)
+        The gradient and the projected gradient at ``x``.
+    gnorm : float
+        The projected gradient's inf-norm.
+    nit : int
+        Accepted steps so far.
+    """
+
+    x: np.ndarray
+    f: float
+    g: np.ndarray | None = None
+    pg: np.ndarray | None = None
+    gnorm: float = float("nan")
+    nit: int = 0
+
+
+@dataclass
+class Accepted:
+    """A step that :meth:`Method.step` took: the new iterate and what it knows there.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        The new iterate (inside the box).
+    f : float
+        The cost at ``x`` (finite).
+    g : ndarray, shape (n,)
+        The gradient at ``x``.
+    alpha : float
+        The step length accepted (the result's ``step_history``).
+    pg : ndarray, shape (n,), optional
+        The projected gradient at ``x`` when the method formed it already;
+        else the loop forms it.
+    """
+
+    x: np.ndarray
+    f: float
+    g: np.ndarray
+    alpha: float
+    pg: np.ndarray | None = None
+
+
+class Method:
+    """The contract between a minimisation method and the loop (:func:`run`).
+
+    A method is built once per run (``__init__``, its ``prepare``), then the
+    loop calls :meth:`start` once and :meth:`step` until a stop test holds.
+
+    Rules for implementing a method:
+
+    * Set ``name`` (its key in :data:`mpdopt_cli.optimize.METHODS`),
+      ``options`` (the keys of :data:`OPTIONS` it reads: any other is an
+      error, never ignored) and ``arguments`` (the keyword arguments of
+      :func:`mpdopt_cli.optimize.minimize` beyond the loop's that its
+      constructor takes; any other is an error).
+    * The constructor takes ``(fun, shape, box, options, **arguments)``:
+      the user's cost (a callable ``fun(x) -> (f, g)``, or the problem's
+      :class:`~mpdopt_cli.backends.layout.Layout` for a method that works
+      on the layout), the shape of the variable, the :class:`Box` of the
+      bounds and the options with their defaults filled in.
+    * :meth:`applicable` says why the method cannot run on a layout (used
+      by ``method = "auto"`` and, through :meth:`require`, by the error for
+      a method asked by name); :meth:`warm` builds what the method compiles.
+    * :meth:`start` evaluates the start; :meth:`step` takes one accepted
+      step from the loop's :class:`State`, or ends the run with an outcome
+      key of :data:`OUTCOMES` (a failure, or a success the method alone can
+      judge, such as a decrease left below round-off).  It never tests the
+      gradient, the iteration limit or the callback: the loop does, the
+      same way for every method.  It must leave the state it was given
+      unchanged: an interrupt during a step ends the run at that state.
+    * :meth:`after_step` may end the run after the loop's stop tests did not
+      (a stall); :meth:`extras` gives the result's method-specific fields.
+    """
+
+    #: The method's name (its key in the registry).
+    name: str = ""
+    #: The keys of :data:`OPTIONS` the method reads.
+    options: frozenset[str] = frozenset()
+    #: The keyword arguments the constructor takes beyond ``fun, shape, box, options``.
+    arguments: frozenset[str] = frozenset()
+
+    @classmethod
+    def applicable(cls, layout) -> str | None:
+        """Why the method cannot run on ``layout``, or None when it can."""
+        return None
+
+    @classmethod
+    def require(cls, layout) -> None:
+        """Bad input unless the method runs on ``layout`` (a method asked for by name).
+
+        Raises
+        ------
+        ProblemError
+            At ``solver.method``, saying why (:meth:`applicable`).
+        """
+        why = cls.applicable(layout)
+        if why is not None:
+            raise ProblemError(f'method "{cls.name}" does not apply: {why}; use "lbfgs"',
+                               path="solver.method")
+
+    @classmethod
+    def warm(cls, layout) -> None:
+        """Do once per problem what the first run on ``layout`` would (build, compile
+        or load the method's kernels), so that it is counted as compile time."""
+
+    def start(self, x: np.ndarray) -> tuple[np.ndarray, float, np.ndarray | None]:
+        """Evaluate the start.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            The start, projected onto the box.
+
+        Returns
+        -------
+        x : ndarray, shape (n,)
+            The start as the method holds it (``x`` itself, or what the
+            method's own evaluation settled on).
+        f : float
+            The cost there; a value that is not finite ends the run
+            ("nonfinite_x0").
+        g : ndarray, shape (n,) or None
+            The gradient there (None allowed where ``f`` is not finite).
+        """
+        raise NotImplementedError
+
+    def step(self, state: State) -> Accepted | tuple[str, dict]:
+        """One accepted step from ``state``, or ``(outcome key, its values)`` to end the run."""
+        raise NotImplementedError
+
+    def after_step(self, state: State) -> tuple[str, dict] | None:
+        """The method's own end after an accepted step the stop tests passed (default: none)."""
+        return None
+
+    def extras(self) -> dict:
+        """Result fields of the method: ``nfev``, ``njev``, ``nhev``, ``line_search``, ...
+
+        Called once, when the run ends (whatever the outcome).
+        """
+        return {}
+
+
+def run(method: Method, x0, *, box: Box, max_iter: int, tol: float, gtol: float,
+        callback=None, stop: str = "stationary") -> OptimizeResult:
+    """Run ``method`` from ``x0`` until a stop test holds.
+
+    Parameters
+    ----------
+    method : Method
+        Built for this run.
+    x0 : array_like
+        The start, any shape (the result's ``x`` and ``jac`` have it).
+    box : Box
+        The bounds of the flat variable; ``x0`` is projected onto it.
+    max_iter, tol, gtol, callback, stop
+        As :func:`mpdopt_cli.optimize.minimize`.
+
+    Returns
+    -------
+    OptimizeResult
+        As :func:`mpdopt_cli.optimize.minimize`, with :meth:`Method.extras`.
+    """
     x0 = np.asarray(x0, dtype=float)
     shape = x0.shape
-    obj = Objective(fun, fun_only, shape)
-    x = box.project(x0.reshape(-1).copy())
-    st = {"x": x, "f": np.nan, "g": None, "pg": None, "nit": 0}
+    st = State(x=box.project(x0.reshape(-1).copy()), f=np.nan)
     costs: list[float] = []
     steps: list[float] = []
 
     def finish(key: str, **values) -> OptimizeResult:
         status, success, message = outcome(key, **values)
-        pg = st["pg"]
+        pg = st.pg
         gnorm = float(np.max(np.abs(pg))) if pg is not None and pg.size else (
             0.0 if pg is not None else np.nan)
-        return OptimizeResult(
-            x=st["x"].reshape(shape), fun=float(st["f"]),
-            jac=None if st["g"] is None else st["g"].reshape(shape),
-            nit=st["nit"], nfev=obj.nfev, njev=obj.njev, nhev=getattr(method, "nhev", 0),
-            status=status, success=success, message=message, cause=key, cost_history=costs,
-            step_history=steps, gradient_norm=gnorm, method=method.name,
-            line_search=line_search.name)
+        result = OptimizeResult(
+            x=st.x.reshape(shape), fun=float(st.f),
+            jac=None if st.g is None else st.g.reshape(shape),
+            nit=st.nit, nfev=0, njev=0, nhev=0, status=status, success=success,
+            message=message, cause=key, cost_history=costs, step_history=steps,
+            gradient_norm=gnorm, method=method.name)
+        result.update(method.extras())
+        return result
 
     try:
-        f, g = obj.full(x)
+        x, f, g = method.start(st.x)
+        st.x = x
         if not np.isfinite(f):
-            st.update(f=np.nan if f == np.inf else f, g=g)
+            st.g = g
             return finish("nonfinite_x0")
         pg = box.projected_gradient(x, g)
-        st.update(f=f, g=g, pg=pg)
+        st.f, st.g, st.pg = f, g, pg
+        st.gnorm = gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
         costs.append(f)
-        gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
+        if not np.isfinite(gnorm):
+            return finish("line_search", nit=0, reason="non-finite derivatives", gnorm=gnorm)
         rule = StopRule(stop, tol, gtol, f, gnorm)
         done = rule.gradient(gnorm, f)
         if done:
             return finish(done[0], **done[1])
-        c2 = options["c2"] if options["c2"] is not None else method.wolfe_c2
-        prev = None            # (alpha, g.d) of the last accepted step, for N&W 3.60
-        curvature = None       # s.y / y.y of the last step: an inverse curvature scale
-        stalled = 0            # steps in a row that lowered neither f nor |pg|
-        for _ in range(max_iter):
-            free = ~box.fixed(x, g)
-            d = box.feasible_direction(x, np.where(free, method.direction(x, g, pg, free), 0.0))
-            slope = float(g @ d)
-            if not (np.isfinite(slope) and slope < 0):
-                method.restart()
-                d = box.feasible_direction(x, -pg)
-            ls, ray = _search(obj, box, x, f, g, d, method, line_search, prev, c2, options)
-            if not ls.success and not method.fresh:
-                # Retry once along steepest descent, the past forgotten.
-                method.restart()
-                d = box.feasible_direction(x, -pg)
-                ls, ray = _search(obj, box, x, f, g, d, method, line_search, prev, c2, options)
-            if not ls.success:
-                if _at_roundoff(f, pg, curvature, options["roundoff"]):
-                    return _roundoff(finish, f, pg, curvature, options["roundoff"])
-                return finish("line_search", nit=st["nit"], reason=ls.message,
-                              gnorm=float(np.max(np.abs(pg))))
-            alpha, f_new = ls.alpha, ls.f
-            x_new = ray.point(alpha)
-            g_new = ray.gradient(alpha)
-            s, y = x_new - x, g_new - g
-            pg_new = box.projected_gradient(x_new, g_new)
-            sy, yy = float(s @ y), float(y @ y)
-            if sy > 0 and yy > 0:
-                curvature = sy / yy
-            method.update(Step(s=s, y=y, d=ray.d, alpha=alpha, pg=pg, pg_new=pg_new,
-                               free_new=~box.fixed(x_new, g_new)))
-            prev = (alpha, float(g @ ray.d))
-            decrease = f - f_new
-            gnorm_old = float(np.max(np.abs(pg))) if pg.size else 0.0
-            x, f, g, pg = x_new, f_new, g_new, pg_new
-            st.update(x=x, f=f, g=g, pg=pg, nit=st["nit"] + 1)
-            costs.append(f)
-            steps.append(alpha)
-            gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
+        while st.nit < max_iter:
+            out = method.step(st)
+            if not isinstance(out, Accepted):
+                return finish(out[0], **out[1])
+            pg = box.projected_gradient(out.x, out.g) if out.pg is None else out.pg
+            decrease = st.f - out.f
+            st.x, st.f, st.g, st.pg, st.nit = out.x, out.f, out.g, pg, st.nit + 1
+            st.gnorm = gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
+            costs.append(out.f)
+            steps.append(out.alpha)
+            if not np.isfinite(gnorm):
+                return finish("line_search", nit=st.nit, reason="non-finite derivatives",
+                              gnorm=gnorm)
             if callback is not None:
                 try:
-                    callback(OptimizeResult(x=x.reshape(shape).copy(), fun=f,
-                                            jac=g.reshape(shape).copy(), nit=st["nit"],
-                                            step=alpha, gradient_norm=gnorm))
+                    callback(OptimizeResult(x=st.x.reshape(shape).copy(), fun=st.f,
+                                            jac=st.g.reshape(shape).copy(), nit=st.nit,
+                                            step=out.alpha, gradient_norm=gnorm))
                 except StopIteration:
                     return finish("callback")
-            done = rule.gradient(gnorm, f) or rule.decrease(decrease)
+            done = rule.gradient(gnorm, st.f) or rule.decrease(decrease) or \
+                method.after_step(st)
             if done:
                 return finish(done[0], **done[1])
-            # Approximate Wolfe steps may leave f flat at round-off while |pg|
-            # still falls; when neither falls any more, nothing is left to gain
-            # -- a success only where round-off hides the decrease left.
-            stalled = stalled + 1 if decrease <= 0 and gnorm >= gnorm_old else 0
-            if stalled >= 3:
-                if _at_roundoff(f, pg, curvature, options["roundoff"]):
-                    return _roundoff(finish, f, pg, curvature, options["roundoff"])
-                return finish("stalled", count=stalled, nit=st["nit"], gnorm=gnorm)
         return finish("max_iter", max_iter=max_iter)
     except KeyboardInterrupt:
         return finish("interrupted")
-
-
-def _roundoff(finish, f, pg, curvature, roundoff) -> OptimizeResult:
-    """The round-off outcome, with the scale it was decided at."""
-    return finish("roundoff_scaled", best=0.5 * curvature * float(pg @ pg),
-                  roundoff=float(roundoff), limit=float(roundoff * abs(f)),
-                  gnorm=float(np.max(np.abs(pg))) if pg.size else 0.0)
-
-
-def _search(obj, box, x, f, g, d, method, line_search, prev, c2, options):
-    """One line search along ``d`` from the method's trial step."""
-    ray = Ray(obj, box, x, f, g, d)
-    alpha0 = _initial_step(method, ray, g, prev, options)
-    return line_search.search(ray, alpha0, c2), ray
-
-
-def _initial_step(method: Method, ray: Ray, g, prev, options) -> float:
-    """First trial step of a line search.
-
-    After a restart (and at the first iteration) nothing is known about the
-    scale: ``min(1, 1/|d|_inf)`` (``options["initial_step"]`` overrides it).
-    Quasi-Newton and Newton directions try 1.  Steepest descent and CG
-    assume the first-order change is the same as at the last step, N&W
-    (3.60): ``a_{k-1} (g_{k-1} . d_{k-1}) / (g_k . d_k)``, the ratio capped.
-    """
-    if method.unit_step and not method.fresh:
-        return 1.0
-    if method.fresh or prev is None:
-        if options["initial_step"] is not None:
-            return float(options["initial_step"])
-        dmax = float(np.max(np.abs(ray.d)))
-        return min(1.0, 1.0 / dmax) if dmax > 0 else 1.0
-    alpha, gd_prev = prev
-    return alpha * min(gd_prev / ray.slope0, options["step_growth"])
-
-
-def _at_roundoff(f, pg, curvature, roundoff) -> bool:
-    """True when the best decrease still possible is lost in round-off.
-
-    Along steepest descent a quadratic model with the inverse curvature
-    ``s.y / y.y`` of the last step can lower the cost by at most about
-    ``0.5 curvature |pg|^2``; when that is below ``roundoff |f|`` no line
-    search can resolve it.  Without a step yet there is no scale: not
-    round-off.
-    """
-    if curvature is None:
-        return False
-    best = 0.5 * curvature * float(pg @ pg)
-    return best <= roundoff * max(abs(f), np.finfo(float).tiny)

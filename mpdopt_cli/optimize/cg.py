@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Method
+from .base import Direction
 
 
-class ConjugateGradient(Method):
+class ConjugateGradient(Direction):
     """Polak-Ribière+ conjugate gradient with restarts."""
 
     name = "cg"

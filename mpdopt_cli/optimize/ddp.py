@@ -64,18 +64,47 @@ take the node values of bounded smoothed controls).
 from __future__ import annotations
 
 import math
+import weakref
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..backends.riccati import shifted_newton_step
-from ..errors import ProblemError
-from .base import OptimizeResult, StopRule, outcome
-from .bounds import Box
+from .base import Accepted, Box, Method, State
 
-#: Inertia correction δ: first trial, smallest and largest (Ipopt's defaults).
-DELTA_0, DELTA_MIN, DELTA_MAX = 1e-4, 1e-20, 1e40
 #: Step lengths of the forward pass.
 ALPHAS = tuple(0.5 ** j for j in range(12))
+
+
+@dataclass(frozen=True)
+class InertiaSchedule:
+    """The shifts δ tried until a Newton model is positive definite.
+
+    Ipopt's inertia correction (Wächter & Biegler 2006, §3.1, with its
+    defaults): δ = 0 first; then ``first`` when no step needed a shift yet,
+    else the last shift divided by ``memory`` (at least ``least``); then
+    ×``first_growth`` while no step needed a shift yet, else ×``growth``,
+    until the model is positive definite or δ passes ``most``.  The
+    controls' shift (:meth:`StagewiseNewton.step`) and the durations' own
+    (:meth:`_Durations.step`) follow it, each with its own memory.
+    """
+
+    first: float = 1e-4
+    least: float = 1e-20
+    most: float = 1e40
+    first_growth: float = 100.0
+    growth: float = 8.0
+    memory: float = 3.0
+
+    def after(self, delta: float, last: float) -> float:
+        """The δ to try after ``delta`` failed; ``last`` the last shift a step needed (0: none)."""
+        if delta == 0.0:
+            return self.first if last == 0.0 else max(self.least, last / self.memory)
+        return delta * (self.first_growth if last == 0.0 else self.growth)
+
+
+#: The one inertia schedule of the method.
+INERTIA = InertiaSchedule()
 
 
 def applicable(layout) -> str | None:
@@ -188,39 +217,49 @@ class _NodeTerms:
                 kern.gx[b - 1, n:] += np.real(np.asarray(dts[i])) @ c
 
 
+#: The stagewise kernels of every layout they were built for (see :func:`stagewise_for`).
+_KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def stagewise_for(layout):
     """The stagewise kernels of the layout's model, from the layout's start.
 
     Built (code generated, compiled or loaded) once per backend and its
-    :meth:`~mpdopt_cli.backends.base.Backend.restarted` copies; a layout
-    from :meth:`~mpdopt_cli.backends.layout.Layout.restart` gets the same
-    kernels with its own start state, start time and step counts.
+    :meth:`~mpdopt_cli.backends.base.Backend.restarted` copies (kept in the
+    backend's ``shared`` companions); a layout from
+    :meth:`~mpdopt_cli.backends.layout.Layout.restart` gets the same
+    kernels with its own start state, start time and step counts.  Each
+    layout keeps its own (their buffers are the method's state) for as long
+    as it lives.
     """
-    kernels = getattr(layout, "_stagewise", None)
+    kernels = _KERNELS.get(layout)
     if kernels is None:
-        backend = layout.backend
-        shared = getattr(backend, "shared", None)
-        key = ("stagewise", bool(layout.free))
-        base = None if shared is None else shared.get(key)
-        x0 = getattr(backend, "x0", None)
-        t0 = float(getattr(backend, "t0", 0.0))
-        own = getattr(backend, "stagewise", None)  # the tape backend's interpreted kernels
-        if base is None and own is not None:
-            kernels = own(bool(layout.free), x0=x0, t0=t0, steps=layout.steps)
-            if shared is not None:
-                shared[key] = kernels
-        elif base is None:
-            from ..backends.numba_backend import load_module as load_sweep
-            from ..backends.numba_stagewise import Stagewise
+        kernels = _KERNELS[layout] = _kernels(layout)
+    return kernels
 
-            sweep = getattr(backend, "module", None) or load_sweep(layout.model)[0]
-            kernels = Stagewise(layout.model, sweep, durations=bool(layout.free), x0=x0,
-                                t0=t0, steps=layout.steps)
-            if shared is not None:
-                shared[key] = kernels
-        else:
-            kernels = base.restarted(x0, t0, layout.steps)
-        layout._stagewise = kernels
+
+def _kernels(layout):
+    """New stagewise kernels for ``layout`` (see :func:`stagewise_for`)."""
+    backend = layout.backend
+    durations = bool(layout.free)
+    key = ("stagewise", durations)
+    base = backend.shared.get(key)
+    if base is not None:
+        return base.restarted(backend.x0, float(backend.t0), layout.steps)
+    # The tape backend interprets the kernels (nothing compiled per model);
+    # every other backend's model gets them generated and compiled, on the
+    # compiled backend from the sweep module it already loaded.
+    own = getattr(backend, "stagewise", None)
+    if own is not None:
+        kernels = own(durations, x0=backend.x0, t0=float(backend.t0), steps=layout.steps)
+    else:
+        from ..backends.numba_backend import load_module as load_sweep
+        from ..backends.numba_stagewise import Stagewise
+
+        sweep = getattr(backend, "module", None) or load_sweep(layout.model)[0]
+        kernels = Stagewise(layout.model, sweep, durations=durations, x0=backend.x0,
+                            t0=float(backend.t0), steps=layout.steps)
+    backend.shared[key] = kernels
     return kernels
 
 
@@ -322,13 +361,13 @@ class _Durations:
 
         ``J`` is :meth:`jacobian` at z, ``gpen`` the penalty's gradient there.
         Where the reduced Hessian M is not positive definite it is shifted by
-        δ_T I, δ_T on the inertia-correction schedule of the controls' δ
-        (from δ_T,last / 3 or DELTA_0, ×100 the first time and ×8 after).
+        δ_T I, δ_T on the controls' inertia schedule (:data:`INERTIA`) with
+        its own memory.
 
         Returns
         -------
         (dz, r·dz, ½ dzᵀ M dz) or None
-            With M the shifted matrix; None when no shift up to DELTA_MAX
+            With M the shifted matrix; None when no shift up to ``INERTIA.most``
             makes it positive definite (M not finite).
         """
         M = J.T @ kern.S0[n:, n:] @ J + self.penalty_hessian(z)
@@ -342,7 +381,7 @@ class _Durations:
             Mf = np.ascontiguousarray(0.5 * (Mf + Mf.T))
             dzf = np.empty(fi.size)
             shift = shifted_newton_step(Mf, np.ascontiguousarray(r[fi]), self.delta_last,
-                                        DELTA_0, DELTA_MIN, DELTA_MAX, dzf)
+                                        INERTIA.first, INERTIA.least, INERTIA.most, dzf)
             if shift < 0.0:
                 return None
             if shift > 0.0:
@@ -370,199 +409,203 @@ def _narrow(kern, U, lo, hi, failed, delta, model, bisections=3):
     return model[0], model[1], delta
 
 
-def minimize(layout, w0, *, max_iter: int = 1000, tol: float = 1e-10, gtol: float = 1e-8,
-             bounds=None, callback=None, options: dict | None = None,
-             stop: str = "stationary", **_unused) -> OptimizeResult:
-    """Minimise J over the layout's decision vector by stagewise Newton.
+class StagewiseNewton(Method):
+    """Stagewise Newton with feedback rollouts on the layout's decision vector.
+
+    One :meth:`step` is the Riccati recursion at the current trajectory
+    (with the inertia correction), the rollouts of its feedback law, and,
+    at the step's new trajectory, the stage data of the next recursion,
+    which give the loop its gradient there (see the module's docstring).
 
     Parameters
     ----------
     layout : Layout
-        Decision vector of the problem (its ``p`` is passed to every kernel,
-        so a scaled penalty is seen).
-    w0 : ndarray, shape (layout.size,)
-        Initial guess (projected onto the bounds).
-    max_iter, tol, gtol, bounds, callback
-        As :func:`mpdopt_cli.optimize.minimize`.
-    stop : {"stationary", "decrease"}
-        The stop test, :class:`mpdopt_cli.optimize.base.StopRule`: by default
-        the projected gradient's inf-norm below gtol x max(1, its value at
-        the start), or no decrease left above the round-off of J.
-    options : dict, optional
-        ``c1`` (sufficient decrease, fraction of the predicted one) and
-        ``roundoff`` of :data:`mpdopt_cli.optimize.base.OPTIONS`.
+        The problem's decision vector (the ``fun`` of
+        :func:`mpdopt_cli.optimize.minimize`); its ``p`` is passed to every
+        kernel, so a scaled penalty is seen.  The inputs must be the decision
+        variables (:func:`applicable`).
+    shape : tuple of int
+        ``(layout.size,)``.
+    box : Box
+        The decision vector's bounds.
+    options : dict
+        Reads ``c1`` (sufficient decrease, a fraction of the predicted one)
+        and ``roundoff`` of :data:`mpdopt_cli.optimize.base.OPTIONS`.
 
-    Returns
-    -------
-    OptimizeResult
-        The fields of :func:`mpdopt_cli.optimize.minimize`'s result, with
-        ``nhev`` the number of stagewise Hessians formed and ``gains`` the
-        feedback gains of the last accepted step's backward pass, per phase
-        (N_i, m, n): u = u_plan + K (x - x_plan) at each step (None when the
-        start is not finite).
+    Notes
+    -----
+    The result's fields beyond the loop's: ``nhev`` (and ``njev``), the
+    stagewise Hessians formed; ``nfev``, the layout's evaluation count
+    (rollouts and stage data); ``line_search`` "rollout"; ``gains``, the
+    feedback gains of the last accepted step's backward pass, per phase
+    (N_i, m, n): u = u_plan + K (x - x_plan) at each step (None when the
+    start is not finite).
     """
-    why = applicable(layout)
-    if why is not None:
-        raise ProblemError(f'method "ddp" does not apply: {why}; use "lbfgs"',
-                           path="solver.method")
-    opts = options or {}
-    c1 = float(opts.get("c1", 1e-4))
-    roundoff = float(opts.get("roundoff", 1e-14))
-    kern = stagewise_for(layout)
-    m, K, n, nc = layout.m, int(kern.offs[-1]), layout.model.n, layout.n_controls
-    box = Box(layout.size, bounds)
-    lo = np.full(m, -np.inf) if bounds is None else np.asarray(bounds[0], float)[:m].copy()
-    hi = np.full(m, np.inf) if bounds is None else np.asarray(bounds[1], float)[:m].copy()
-    dur = _Durations(layout, bounds)
-    p = np.ascontiguousarray(layout.p, float)
-    w = box.project(np.asarray(w0, float).reshape(-1).copy())
-    U = np.ascontiguousarray(w[:nc].reshape(K, m))
-    z = w[nc:].copy()
-    T = dur.T(z)
-    X = np.zeros((kern.nodes, n))
-    U_try, X_try = np.empty_like(U), np.empty_like(X)
-    kern.kff[:] = 0.0
-    kern.Kfb[:] = 0.0
-    nodes = _NodeTerms(layout, kern) if layout.node_terms is not None else None
-    with np.errstate(all="ignore"):
-        f = kern.rollout(U.copy(), X, 0.0, T, p, lo, hi, U, X) + dur.penalty(z)[0]
-        if nodes is not None:
-            f += nodes.cost(X, U, T, p)
-    st = {"nit": 0, "f": f, "g": None, "pg": None, "nhev": 0, "gains": None}
-    costs, steps = [f], []
 
-    def feedback():
+    name = "ddp"
+    options = frozenset({"c1", "roundoff"})
+    arguments = frozenset()
+
+    @classmethod
+    def applicable(cls, layout) -> str | None:
+        return applicable(layout)
+
+    @classmethod
+    def warm(cls, layout) -> None:
+        """Build the layout's kernels (their constructor runs every kernel once) and,
+        with optimised durations, compile the durations' shifted Newton step."""
+        stagewise_for(layout)
+        if len(layout.free):
+            one = np.ones((1, 1))
+            shifted_newton_step(one, np.ones(1), 0.0, INERTIA.first, INERTIA.least,
+                                INERTIA.most, np.empty(1))
+
+    def __init__(self, layout, shape, box: Box, options: dict) -> None:
+        from ..backends import Layout
+
+        if not isinstance(layout, Layout):
+            raise ValueError("method 'ddp' works on a problem's decision vector: pass its "
+                             "Layout as `fun`")
+        self.require(layout)
+        if tuple(shape) != (layout.size,):
+            raise ValueError(f"method 'ddp' takes the layout's decision vector, shape "
+                             f"({layout.size},), got {tuple(shape)}")
+        self.layout = layout
+        self.c1 = float(options["c1"])
+        self.roundoff = float(options["roundoff"])
+        self.kern = kern = stagewise_for(layout)
+        self.K = int(kern.offs[-1])
+        m = layout.m
+        # the first m entries are step 0's controls: the bounds of every step's
+        self.lo, self.hi = box.lb[:m].copy(), box.ub[:m].copy()
+        self.dur = _Durations(layout, (box.lb, box.ub))
+        self.p = np.ascontiguousarray(layout.p, float)
+        self.nodes = _NodeTerms(layout, kern) if layout.node_terms is not None else None
+        self.nhev = 0
+        #: The gains of the last accepted step's backward pass (None before one).
+        self.gains = None
+        #: The last shift of the controls' Hessian blocks (0: none yet).
+        self.delta_last = 0.0
+
+    def start(self, x):
+        layout, kern, dur = self.layout, self.kern, self.dur
+        nc, n = layout.n_controls, layout.model.n
+        self.U = np.ascontiguousarray(x[:nc].reshape(self.K, layout.m))
+        self.z = x[nc:].copy()
+        self.T = dur.T(self.z)
+        self.X = np.zeros((kern.nodes, n))
+        self.U_try, self.X_try = np.empty_like(self.U), np.empty_like(self.X)
+        kern.kff[:] = 0.0
+        kern.Kfb[:] = 0.0
+        U, X, T, p = self.U, self.X, self.T, self.p
+        with np.errstate(all="ignore"):
+            f = kern.rollout(U.copy(), X, 0.0, T, p, self.lo, self.hi, U, X) + \
+                dur.penalty(self.z)[0]
+            if self.nodes is not None:
+                f += self.nodes.cost(X, U, T, p)
+        x = np.concatenate([U.reshape(-1), self.z])
+        if not np.isfinite(f):
+            return x, f, None
+        return x, f, self._gradient()
+
+    def _gradient(self) -> np.ndarray:
+        """dJ/dw at the current trajectory; forms its stage data (the next recursion's)."""
+        kern, dur, U, X, T, p, z = self.kern, self.dur, self.U, self.X, self.T, self.p, self.z
+        n = self.layout.model.n
+        # compiled: sets no flags numpy would warn about
+        gu = kern.data(U, X, T, p) if self.nodes is None else self.nodes.data(U, X, T, p)
+        self.nhev += 1
+        self.layout.nfev += 1
+        self.gpen = gpen = dur.penalty(z)[1]
+        if dur.nz:
+            gT = kern.gx[:, n:].sum(axis=0) + kern.time_weight
+            self.JT = dur.jacobian(z, gT)
+            gz = self.JT.T @ gT + gpen
+        else:
+            self.JT, gz = None, gpen
+        return np.concatenate([gu.reshape(-1), gz])
+
+    def step(self, state: State):
+        kern, dur, layout, nodes = self.kern, self.dur, self.layout, self.nodes
+        U, X, z, T, p, lo, hi = self.U, self.X, self.z, self.T, self.p, self.lo, self.hi
+        JT, gpen, n = self.JT, self.gpen, layout.model.n
+        f, gnorm, c1 = state.f, state.gnorm, self.c1
+        # Inertia correction as Ipopt's (INERTIA): δ = 0 first, then up its
+        # schedule (the first bracket [δ/100, δ] narrowed, see _narrow)
+        # until every Q_uu is positive definite (the durations' block has
+        # its own shift, see _Durations.step).  A rollout that finds no
+        # decrease raises δ too (shorter, more gradient-like steps).
+        delta = 0.0
+        failed = 0.0  # the last δ whose model was not positive definite
+        accepted = False
+        best = None  # the decrease the least-shifted positive definite model predicts
+        while not accepted:
+            ok, d1, d2 = kern.riccati(U, delta, lo, hi)
+            if not ok:
+                failed = delta
+            elif self.delta_last == 0.0 and failed > 0.0:
+                # a first bracket [δ/100, δ]: narrowed to a factor ~1.8 by
+                # bisection in log δ (a few Riccati passes, no rollout)
+                d1, d2, delta = _narrow(kern, U, lo, hi, failed, delta, (d1, d2))
+                failed = 0.0
+            zstep = dur.step(kern, z, JT, gpen, n) if ok and dur.nz else (None, 0.0, 0.0)
+            if zstep is None:
+                ok = False
+            if ok:
+                dz, e1, e2 = zstep
+                # the model holds up to the projection's first kink along dz
+                top = 1.0 if not dur.nz else dur.reach(z, dz)
+                if best is None:
+                    best = -(d1 + e1 + d2 + e2)
+                for alpha in (a * top for a in ALPHAS if top > 0.0):
+                    z_new = z if dz is None else np.clip(z + alpha * dz, dur.lo, dur.hi)
+                    T_new = T if dz is None else dur.T(z_new)
+                    f_new = kern.rollout(U, X, alpha, T_new, p, lo, hi, self.U_try, self.X_try,
+                                         T_new - T) + (dur.penalty(z_new)[0]
+                                                       if dur.nz else 0.0)
+                    if nodes is not None and np.isfinite(f_new):
+                        f_new += nodes.cost(self.X_try, self.U_try, T_new, p)
+                    layout.nfev += 1
+                    predicted = -(alpha * (d1 + e1) + alpha * alpha * (d2 + e2))
+                    if np.isfinite(f_new) and f_new < f and f - f_new >= c1 * predicted:
+                        accepted = True
+                        break
+                if accepted:
+                    break
+                # No step lowers J, and even the Newton model's own minimum
+                # (not that of a larger δ, whose prediction shrinks as 1/δ)
+                # lies below the round-off of J: nothing left to gain, a success.
+                if best <= self.roundoff * max(abs(f), np.finfo(float).tiny):
+                    return "roundoff", {}
+            delta = INERTIA.after(delta, self.delta_last)
+            if delta > INERTIA.most:
+                return "line_search", dict(nit=state.nit, gnorm=gnorm,
+                                           reason="no decrease along the rollout" if ok else
+                                           "no positive definite Newton model")
+        if delta > 0.0:
+            self.delta_last = delta
+        # u = ū + K (x - x̄) about the nominal this pass linearised
+        self.gains = kern.gains()
+        self.U, self.U_try = self.U_try, U
+        self.X, self.X_try = self.X_try, X
+        self.z, self.T = z_new, T_new
+        f = float(f_new)
+        g = self._gradient()
+        return Accepted(x=np.concatenate([self.U.reshape(-1), self.z]), f=f, g=g, alpha=alpha)
+
+    def extras(self) -> dict:
+        return dict(nfev=self.layout.nfev, njev=self.nhev, nhev=self.nhev,
+                    line_search="rollout", gains=self._feedback())
+
+    def _feedback(self):
         """The gains of the last accepted step's backward pass; without one (a
         start that is already a solution) those of a pass at the final point,
         whose stage data are the last formed (δ on the inertia schedule)."""
-        if st["gains"] is not None or st["g"] is None:
-            return st["gains"]
+        if self.gains is not None or not self.nhev:
+            return self.gains
         delta = 0.0
-        while delta <= DELTA_MAX:
-            if kern.riccati(U, delta, lo, hi)[0]:
-                return kern.gains()
-            delta = DELTA_0 if delta == 0.0 else delta * 100.0
+        while delta <= INERTIA.most:
+            if self.kern.riccati(self.U, delta, self.lo, self.hi)[0]:
+                return self.kern.gains()
+            delta = INERTIA.after(delta, 0.0)
         return None
-
-    def finish(key, **values):
-        status, success, message = outcome(key, **values)
-        g, pg = st["g"], st["pg"]
-        return OptimizeResult(gains=feedback(),
-            x=np.concatenate([U.reshape(-1), z]), fun=float(st["f"]),
-            jac=None if g is None else g.copy(), nit=st["nit"],
-            nfev=layout.nfev, njev=st["nhev"], nhev=st["nhev"], status=status,
-            success=success, message=message, cause=key, cost_history=costs,
-            step_history=steps,
-            gradient_norm=float(np.max(np.abs(pg))) if pg is not None and pg.size else np.nan,
-            method="ddp", line_search="rollout")
-
-    if not np.isfinite(f):
-        st["f"] = np.nan
-        return finish("nonfinite_x0")
-    delta_last = 0.0
-    rule = None  # the stop rule, set at the start's gradient
-    try:
-        while True:
-            # compiled: sets no flags numpy would warn about
-            gu = kern.data(U, X, T, p) if nodes is None else nodes.data(U, X, T, p)
-            st["nhev"] += 1
-            layout.nfev += 1
-            gpen = dur.penalty(z)[1]
-            if dur.nz:
-                gT = kern.gx[:, n:].sum(axis=0) + kern.time_weight
-                JT = dur.jacobian(z, gT)
-                gz = JT.T @ gT + gpen
-            else:
-                JT, gz = None, gpen
-            g = np.concatenate([gu.reshape(-1), gz])
-            w = np.concatenate([U.reshape(-1), z])
-            pg = box.projected_gradient(w, g)
-            st.update(g=g, pg=pg)
-            gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
-            if not np.isfinite(gnorm):
-                return finish("line_search", nit=st["nit"], reason="non-finite derivatives",
-                              gnorm=gnorm)
-            if st["nit"] and callback is not None:
-                try:
-                    callback(OptimizeResult(x=w, fun=f, jac=g.copy(), nit=st["nit"],
-                                            step=steps[-1], gradient_norm=gnorm))
-                except StopIteration:
-                    return finish("callback")
-            if rule is None:
-                rule = StopRule(stop, tol, gtol, f, gnorm)
-            done = rule.gradient(gnorm, f) or (
-                rule.decrease(costs[-2] - costs[-1]) if st["nit"] else None)
-            if done:
-                return finish(done[0], **done[1])
-            if st["nit"] >= max_iter:
-                return finish("max_iter", max_iter=max_iter)
-            # Inertia correction as Ipopt's (Wächter & Biegler 2006, §3.1):
-            # δ = 0 first; else from δ_last / 3 (or DELTA_0), ×100 the first
-            # time (that bracket then narrowed, see _narrow) and ×8 after,
-            # until every Q_uu is positive definite (the durations' block has
-            # its own shift, see _Durations.step).  A rollout that finds no
-            # decrease raises δ too (shorter, more gradient-like steps).
-            delta = 0.0
-            failed = 0.0  # the last δ whose model was not positive definite
-            accepted = False
-            best = None  # the decrease the least-shifted positive definite model predicts
-            while not accepted:
-                ok, d1, d2 = kern.riccati(U, delta, lo, hi)
-                if not ok:
-                    failed = delta
-                elif delta_last == 0.0 and failed > 0.0:
-                    # a first bracket [δ/100, δ]: narrowed to a factor ~1.8 by
-                    # bisection in log δ (a few Riccati passes, no rollout)
-                    d1, d2, delta = _narrow(kern, U, lo, hi, failed, delta, (d1, d2))
-                    failed = 0.0
-                zstep = dur.step(kern, z, JT, gpen, n) if ok and dur.nz else (None, 0.0, 0.0)
-                if zstep is None:
-                    ok = False
-                if ok:
-                    dz, e1, e2 = zstep
-                    # the model holds up to the projection's first kink along dz
-                    top = 1.0 if not dur.nz else dur.reach(z, dz)
-                    if best is None:
-                        best = -(d1 + e1 + d2 + e2)
-                    for alpha in (a * top for a in ALPHAS if top > 0.0):
-                        z_new = z if dz is None else np.clip(z + alpha * dz, dur.lo, dur.hi)
-                        T_new = T if dz is None else dur.T(z_new)
-                        f_new = kern.rollout(U, X, alpha, T_new, p, lo, hi, U_try, X_try,
-                                             T_new - T) + (dur.penalty(z_new)[0]
-                                                           if dur.nz else 0.0)
-                        if nodes is not None and np.isfinite(f_new):
-                            f_new += nodes.cost(X_try, U_try, T_new, p)
-                        layout.nfev += 1
-                        predicted = -(alpha * (d1 + e1) + alpha * alpha * (d2 + e2))
-                        if np.isfinite(f_new) and f_new < f and f - f_new >= c1 * predicted:
-                            accepted = True
-                            break
-                    if accepted:
-                        break
-                    # No step lowers J, and even the Newton model's own
-                    # minimum (not that of a larger δ, whose prediction
-                    # shrinks as 1/δ) lies below the round-off of J: nothing
-                    # left to gain, a success.
-                    if best <= roundoff * max(abs(f), np.finfo(float).tiny):
-                        return finish("roundoff")
-                if delta == 0.0:
-                    delta = DELTA_0 if delta_last == 0.0 else max(DELTA_MIN, delta_last / 3.0)
-                else:
-                    delta *= 100.0 if delta_last == 0.0 else 8.0
-                if delta > DELTA_MAX:
-                    return finish("line_search", nit=st["nit"], gnorm=gnorm,
-                                  reason="no decrease along the rollout" if ok else
-                                  "no positive definite Newton model")
-            if delta > 0.0:
-                delta_last = delta
-            # u = ū + K (x - x̄) about the nominal this pass linearised
-            st["gains"] = kern.gains()
-            U, U_try = U_try, U
-            X, X_try = X_try, X
-            z, T = z_new, T_new
-            f = float(f_new)
-            st.update(nit=st["nit"] + 1, f=f)
-            costs.append(f)
-            steps.append(alpha)
-    except KeyboardInterrupt:
-        return finish("interrupted")

@@ -14,14 +14,14 @@ from collections import deque
 
 import numpy as np
 
-from .base import Method
+from .base import Direction
 
 #: A pair is kept only when s.y > _CURV |s| |y| (the curvature condition
 #: with a margin against round-off).
 _CURV = 1e-10
 
 
-class LBFGS(Method):
+class LBFGS(Direction):
     """L-BFGS with ``memory`` correction pairs."""
 
     name = "lbfgs"

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Method
+from .base import Direction
 
 
-class NewtonCG(Method):
+class NewtonCG(Direction):
     """Line-search truncated Newton with Hessian-vector products ``hessp``."""
 
     name = "newton-cg"

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Method
+from .base import Direction
 
 
-class SteepestDescent(Method):
+class SteepestDescent(Direction):
     """Steepest descent; the trial step follows Nocedal & Wright (3.60)."""
 
     name = "sd"

@@ -15,7 +15,7 @@ import pytest
 
 from helpers import prepared, problem_dict
 from mpdopt_cli import solve
-from mpdopt_cli.optimize import ddp
+from mpdopt_cli.optimize import minimize
 
 
 def _problem(**solver):
@@ -74,5 +74,5 @@ def test_no_gradient_test_ends_at_round_off(reference):
 def test_stop_is_a_named_parameter():
     prep = _problem()
     w0 = np.zeros(prep.layout.size)
-    with pytest.raises(ValueError, match="unknown stop test 'bogus'"):
-        ddp.minimize(prep.layout, w0, stop="bogus")
+    with pytest.raises(ValueError, match="unknown stop 'bogus'"):
+        minimize(prep.layout, w0, method="ddp", stop="bogus")

@@ -5,8 +5,10 @@ import pytest
 from scipy.optimize import lsq_linear, rosen, rosen_der, rosen_hess_prod
 
 from mpdopt_cli.optimize import LINE_SEARCHES, METHODS, minimize
+from mpdopt_cli.optimize.descent import LineSearchMethod
 
-METHOD_NAMES = list(METHODS)
+# the methods of a plain cost function (ddp works on a problem's layout)
+METHOD_NAMES = [k for k, cls in METHODS.items() if issubclass(cls, LineSearchMethod)]
 SEARCH_NAMES = list(LINE_SEARCHES)
 
 

@@ -123,7 +123,8 @@ def test_keyboard_interrupt_returns_best_iterate():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"method": "bfgs"}, r"unknown method 'bfgs'; valid: \"sd\", \"cg\", \"lbfgs\", \"newton-cg\""),
+    ({"method": "bfgs"}, r"unknown method 'bfgs'; valid: \"ddp\", \"lbfgs\", \"cg\", "
+                          r"\"sd\", \"newton-cg\""),
     ({"line_search": "exact"}, r"unknown line search 'exact'; valid: \"wolfe\", \"armijo\", "
                                r"\"brent\""),
     ({"options": {"c3": 1}}, r"unknown optimiser option 'c3'; valid: .*initial_step"),
