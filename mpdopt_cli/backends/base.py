@@ -310,7 +310,7 @@ def failure_point(states: np.ndarray, t_start: float, h: float, name: str) -> di
     return {"phase": name, "time": float(t_start + k * h), "node": k}
 
 
-def packed_evaluation(model, X, offs, res_offs, steps, t0: float, T, cost, node_cost,
+def packed_evaluation(model, X, offs, res_offs, steps, t0: float, T, cost,
                       out, res, gU, gradient: bool, dtype) -> Evaluation:
     """The :class:`Evaluation` of a sweep whose results lie in packed buffers.
 
@@ -319,8 +319,8 @@ def packed_evaluation(model, X, offs, res_offs, steps, t0: float, T, cost, node_
     phases), ``out`` the P running costs, the P point costs and dJ/dT,
     ``res`` the point residuals at ``res_offs``, ``gU`` dJ/dU at step
     offsets ``offs``.  A trajectory that is not finite names its first
-    phase and time (:func:`failure_point`) and gives J = inf.  ``node_cost``
-    is not used: the node terms' cost is already part of ``cost``.
+    phase and time (:func:`failure_point`) and gives J = inf.  ``cost``
+    includes the node terms' cost where a node hook ran.
     """
     P = len(model.phases)
     states = [X[offs[i] + i:offs[i + 1] + i + 1].copy() for i in range(P)]

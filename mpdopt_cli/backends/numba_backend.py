@@ -507,12 +507,11 @@ class NumbaBackend(Backend):
                 cost = self._sweep(self.x0.astype(dtype), U, p, T, float(self.t0), self._offs,
                                    float(model.symbolic.time_weight), 2 if gradient else 0,
                                    X, S, K, Ls, res, gU, out)
-                node_cost = None
-            else:
-                cost, node_cost = self._phase_sweeps(U, p, T, gradient, node_terms,
-                                                     self._buffers_for(dtype))
+            else:  # (the node terms' share of the cost is part of it)
+                cost = self._phase_sweeps(U, p, T, gradient, node_terms,
+                                          self._buffers_for(dtype))[0]
         return packed_evaluation(model, X, self._offs, self._res, self.steps, float(self.t0), T, cost,
-                                 node_cost, out, res, gU, gradient, dtype)
+                                 out, res, gU, gradient, dtype)
 
     def _phase_sweeps(self, U, p, T, gradient, hook, buffers):
         """The fused sweep's work phase by phase, with the node hook between the halves.

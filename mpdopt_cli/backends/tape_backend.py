@@ -197,12 +197,11 @@ class TapeBackend(Backend):
         with np.errstate(all="ignore"):
             if node_terms is None:
                 cost, buffers = self._sweep(U, p, T, dtype, gradient)
-                node_cost = None
-            else:
-                cost, node_cost, buffers = self._seeded(U, p, T, dtype, gradient, node_terms)
+            else:  # (the node terms' share of the cost is part of it)
+                cost, _, buffers = self._seeded(U, p, T, dtype, gradient, node_terms)
         X, S, K, Ls, res, RO, gU, out = buffers
         return packed_evaluation(model, X, self._offs, self._res, self.steps, float(self.t0), T, cost,
-                                 node_cost, out, res, gU, gradient, dtype)
+                                 out, res, gU, gradient, dtype)
 
     def _seeded(self, U, p, T, dtype, gradient, hook):
         """Forward, the node hook on its states, then the adjoint with the hook's seeds.
