@@ -727,13 +727,32 @@ def draw_constraints(runs: Sequence[Run], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def draw_figures(runs: Sequence[Run], folder: Path) -> list[Path]:
-    """Write ``cost.png``, ``states.png``, ``controls.png`` and, when a run
-    has hard constraints, ``constraints.png`` into ``folder``."""
-    folder = Path(folder)
-    paths = [draw_cost(runs, folder / "cost.png"),
-             draw_states(runs, folder / "states.png"),
-             draw_controls(runs, folder / "controls.png")]
+def figure_names(runs: Sequence[Run]) -> list[str]:
+    """The figures :func:`draw_figures` writes for ``runs``, in order."""
+    names = list(FIGURE_NAMES)
     if any(has_constraints(res) for _, res in runs):
-        paths.append(draw_constraints(runs, folder / CONSTRAINTS_FIGURE))
-    return paths
+        names.append(CONSTRAINTS_FIGURE)
+    return names
+
+
+def draw_figures(runs: Sequence[Run], folder: Path,
+                 names: Sequence[str] | None = None) -> list[Path]:
+    """Write ``cost.png``, ``states.png``, ``controls.png`` and, when a run
+    has hard constraints, ``constraints.png`` into ``folder``.
+
+    Parameters
+    ----------
+    runs : sequence of (label or None, Result)
+        One run, or several to overlay.
+    folder : Path
+        Where the PNG files go.
+    names : sequence of str, optional
+        Only these of :func:`figure_names` (default: all of them).
+    """
+    folder = Path(folder)
+    drawers = {"cost.png": draw_cost, "states.png": draw_states,
+               "controls.png": draw_controls, CONSTRAINTS_FIGURE: draw_constraints}
+    wanted = figure_names(runs)
+    if names is not None:
+        wanted = [n for n in wanted if n in names]
+    return [drawers[name](runs, folder / name) for name in wanted]

@@ -17,14 +17,20 @@ until the folder is in place.
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import json
 import math
 import os
 import re
+import select
 import shutil
 import signal
+import sys
 import threading
 import time
 import uuid
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -59,7 +65,8 @@ _STALE_S = 600.0
 ReportWarning = Callable[[str], None]
 
 
-def draw_figures(pairs: Sequence[Any], folder: Path) -> list[Path]:
+def draw_figures(pairs: Sequence[Any], folder: Path,
+                 names: Sequence[str] | None = None) -> list[Path]:
     """:func:`mpdopt_cli.report.figures.draw_figures`, imported on first use.
 
     That module loads matplotlib; checking a results folder
@@ -67,7 +74,147 @@ def draw_figures(pairs: Sequence[Any], folder: Path) -> list[Path]:
     """
     from mpdopt_cli.report.figures import draw_figures as draw
 
-    return draw(pairs, folder)
+    return draw(pairs, folder, names)
+
+
+#: Figures drawn by a second process while this one draws ``cost.png`` and
+#: the animation (:func:`_draw_beside`), about half of the drawing; without
+#: an animation ``controls.png`` stays here too.
+BESIDE = ("states.png", "controls.png", "constraints.png")
+#: Longest wait for the second process, seconds; past it the figures are
+#: drawn here instead.
+BESIDE_TIMEOUT_S = 120.0
+
+
+def _can_fork() -> bool:
+    # Linux only: fork without exec is unsafe on macOS (system frameworks)
+    # and absent on Windows.
+    return sys.platform.startswith("linux") and hasattr(os, "fork")
+
+
+def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None] | None:
+    """Run ``draw`` in a forked copy of this process, beside the caller.
+
+    The copy has matplotlib loaded already (the fork comes after its
+    import), so it starts drawing at once; it only draws into the staged
+    folder and leaves with :func:`os._exit` (no handlers, no buffers
+    flushed twice).  SIGINT and SIGTERM are held by the caller's handlers
+    (:func:`held_signals`), which the copy inherits, so a Ctrl-C does not
+    cut it short.
+
+    Parameters
+    ----------
+    draw : callable
+        Draws and returns the messages of what could not be drawn.
+
+    Returns
+    -------
+    callable or None
+        None when no second process could be started (draw here).  Else a
+        function that waits for it and returns its messages, or None when
+        it failed or took longer than :data:`BESIDE_TIMEOUT_S` (it is then
+        killed: draw those figures here).
+    """
+    if not _can_fork():
+        return None
+    from matplotlib.figure import Figure
+
+    # matplotlib's lock around drawing a figure (its font and mathtext
+    # caches are shared), held across the fork: no other thread is drawing
+    # then, so the copy never inherits those caches half-way through a use.
+    render_lock = getattr(Figure, "_render_lock", None) or contextlib.nullcontext()
+    read, write = os.pipe()
+    try:
+        with render_lock, warnings.catch_warnings():
+            # Python 3.12 warns of fork in a threaded process; the copy
+            # only draws and exits, taking no lock another thread may hold.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+    except OSError:
+        os.close(read)
+        os.close(write)
+        return None
+    if pid == 0:  # pragma: no cover - the copy (coverage is not collected there)
+        code = 1
+        try:
+            # No collection in the copy: a finaliser of something the solver
+            # made (compiled code) could wait on a thread the copy lacks.
+            gc.disable()
+            os.close(read)
+            data = json.dumps(draw()).encode("utf-8")
+            while data:
+                data = data[os.write(write, data):]
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write)
+
+    def wait() -> list[str] | None:
+        deadline = time.monotonic() + BESIDE_TIMEOUT_S
+        chunks = []
+        try:
+            while True:
+                ready, _, _ = select.select([read], [], [], max(0.0, deadline - time.monotonic()))
+                if not ready:  # too long: stop it, draw here
+                    os.kill(pid, signal.SIGKILL)
+                    break
+                chunk = os.read(read, 65536)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+        finally:
+            os.close(read)
+            _, status = os.waitpid(pid, 0)
+        if not (os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0):
+            return None
+        try:
+            return [str(m) for m in json.loads(b"".join(chunks).decode("utf-8"))]
+        except ValueError:
+            return None
+
+    return wait
+
+
+def _draw_all(result: Result, folder: Path, errors: list[str],
+              on_warning: ReportWarning | None, table: Any) -> None:
+    """The figures and the animation of one result, into the staged ``folder``.
+
+    With a second process (:func:`_draw_beside`) it draws the largest
+    figures while this one draws the others and the animation; if it fails,
+    they are drawn here, so the folder is complete either way.
+    """
+    from mpdopt_cli.report.figures import figure_names
+
+    names = figure_names([(None, result)])
+    beside = [n for n in names if n in BESIDE
+              and (table is not None or n != "controls.png")]
+    here = [n for n in names if n not in beside]
+
+    def draw_group(group: list[str], sink: list[str], warn) -> list[str]:
+        draw_or_record("the figures", lambda: draw_figures([(None, result)], folder, group),
+                       sink, warn)
+        return sink
+
+    wait = _draw_beside(lambda: draw_group(beside, [], None)) if beside and here else None
+    if wait is None:
+        here = names
+    draw_group(here, errors, on_warning)
+    if table is not None:
+        draw_or_record(ANIMATION_NAME, lambda: render_animation(result, table,
+                                                                folder / ANIMATION_NAME),
+                       errors, on_warning)
+    if wait is not None:
+        theirs = wait()
+        if theirs is None:
+            # Whatever the copy left half-written goes; then draw it here.
+            for stray in folder.glob(".*.tmp"):
+                stray.unlink(missing_ok=True)
+            draw_group(beside, errors, on_warning)
+        else:
+            for message in theirs:
+                errors.append(message)
+                if on_warning is not None:
+                    on_warning(message)
 
 
 def animation_table(result: Result) -> Any:
@@ -354,11 +501,10 @@ def write_results(result: Result, folder: str | Path, *, figures: bool = True,
         if has_constraints(result):
             write_constraints(result, tmp / CONSTRAINTS_NAME)
         errors: list[str] = []
-        if figures:
-            draw_or_record("the figures", lambda: draw_figures([(None, result)], tmp), errors,
-                           on_warning)
         table = animation_table(result) if animation else None
-        if table is not None:
+        if figures:
+            _draw_all(result, tmp, errors, on_warning, table)
+        elif table is not None:
             draw_or_record(ANIMATION_NAME, lambda: render_animation(result, table,
                                                                     tmp / ANIMATION_NAME),
                            errors, on_warning)

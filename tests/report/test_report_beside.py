@@ -1,0 +1,91 @@
+"""Figures drawn by a second process beside the animation: same files, and a
+folder complete whatever happens to that process."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import pytest
+
+from report_fixtures import ANIMATION, make_result
+from mpdopt_cli.report import figures, folder as folder_module, write_results
+
+pytestmark = pytest.mark.skipif(not folder_module._can_fork(),
+                                reason="the second process is used on Linux only")
+
+
+class _Spec:
+    def __init__(self, animation):
+        self.output = type("Output", (), {"animation": animation})()
+
+
+def _result():
+    return make_result(problem_spec=_Spec(dict(ANIMATION, fps=4)))
+
+
+def _listing(path):
+    return sorted(p.name for p in path.iterdir())
+
+
+def test_the_same_files_as_drawn_in_one_process(tmp_path, parser, monkeypatch):
+    beside = write_results(_result(), tmp_path / "beside")
+    monkeypatch.setattr(folder_module, "_can_fork", lambda: False)
+    alone = write_results(_result(), tmp_path / "alone")
+    names = _listing(alone)
+    assert names == _listing(beside)
+    assert {"cost.png", "states.png", "controls.png", "animation.gif"} <= set(names)
+    for name in names:
+        if name.endswith((".png", ".gif")):
+            assert (beside / name).read_bytes() == (alone / name).read_bytes(), name
+
+
+def _in_the_copy(parent: int, act):
+    """draw_states that does ``act`` in the second process, draws here."""
+    draw = figures.draw_states
+
+    def states(runs, path):
+        if os.getpid() != parent:
+            act(path)
+        return draw(runs, path)
+
+    return states
+
+
+def _half_written_then(then):
+    def act(path):
+        # A temporary file as save_figure leaves it when cut off.
+        (path.parent / f".{path.name}.0123.tmp").write_bytes(b"\x89PNG")
+        then()
+    return act
+
+
+@pytest.mark.parametrize("how", ["dies", "hangs"])
+def test_a_failed_second_process_is_made_up_for(tmp_path, parser, monkeypatch, how):
+    parent = os.getpid()
+    then = (lambda: os._exit(3)) if how == "dies" else (lambda: time.sleep(60))
+    monkeypatch.setattr(figures, "draw_states", _in_the_copy(parent, _half_written_then(then)))
+    monkeypatch.setattr(folder_module, "BESIDE_TIMEOUT_S", 3.0)
+    start = time.monotonic()
+    out = write_results(_result(), tmp_path / "out")
+    assert time.monotonic() - start < 30.0
+    names = _listing(out)
+    assert "states.png" in names and "controls.png" in names  # drawn here instead
+    assert not [n for n in names if n.startswith(".")]  # nothing half-written left
+    assert json.loads((out / "summary.json").read_text()).get("report_errors", []) == []
+
+
+def test_what_the_second_process_could_not_draw_is_reported(tmp_path, parser, monkeypatch):
+    parent = os.getpid()
+
+    def fail(path):
+        raise ValueError("no room for this figure")
+
+    monkeypatch.setattr(figures, "draw_states", _in_the_copy(parent, fail))
+    warnings = []
+    out = write_results(_result(), tmp_path / "out", on_warning=warnings.append)
+    errors = json.loads((out / "summary.json").read_text())["report_errors"]
+    assert len(errors) == 1 and "ValueError: no room for this figure" in errors[0]
+    assert warnings == errors
+    assert "cost.png" in _listing(out) and "animation.gif" in _listing(out)
