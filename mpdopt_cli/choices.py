@@ -12,8 +12,9 @@ from __future__ import annotations
 
 from .errors import ProblemError
 
-#: Optimisation methods: ``"auto"`` (ddp where it applies, else lbfgs), the
-#: stagewise Newton method and the line-search methods of :mod:`mpdopt_cli.optimize`.
+#: Optimisation methods: ``"auto"`` (ddp where it applies, else lbfgs), then the
+#: keys of the one registry :data:`mpdopt_cli.optimize.METHODS` in its order (the
+#: stagewise Newton method and the line-search methods; a test holds them equal).
 METHOD_NAMES: tuple[str, ...] = ("auto", "ddp", "lbfgs", "cg", "sd", "newton-cg")
 
 #: Backends of the sweeps: ``"auto"`` (the interpreter for a model whose

@@ -250,9 +250,9 @@ def _kernels(layout):
     # every other backend's model gets them generated and compiled, on the
     # compiled backend from the sweep module it already loaded.
     own = getattr(backend, "stagewise", None)
-    if own is not None:
-        kernels = own(durations, x0=backend.x0, t0=float(backend.t0), steps=layout.steps)
-    else:
+    kernels = None if own is None else own(durations, x0=backend.x0, t0=float(backend.t0),
+                                           steps=layout.steps)
+    if kernels is None:
         from ..backends.numba_backend import load_module as load_sweep
         from ..backends.numba_stagewise import Stagewise
 

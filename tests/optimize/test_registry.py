@@ -183,3 +183,17 @@ def test_the_loop_runs_a_method_by_its_contract():
     # the loop's gradient test at the scale of the start, |g0| = 2: |g3| = 1/4 < 2 * 0.2
     res = run(_Halving(), np.array([1.0, 2.0]), box=box, max_iter=100, tol=0.0, gtol=0.2)
     assert res.cause == "gtol_scaled" and res.nit == 3
+
+
+def test_an_interrupt_in_ddps_first_rollout_ends_the_run_as_interrupted(prep, monkeypatch):
+    """The loop owns the start too: a stop there is a result (status 3) at the
+    start, as for the line-search methods, not an exception out of the run."""
+    def stop(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(stagewise_for(prep.layout), "rollout", stop)
+    w0 = prep.layout.initial()
+    res = minimize(prep.layout, w0, method="ddp")
+    assert (res.cause, int(res.status), res.nit, res.cost_history) == ("interrupted", 3, 0, [])
+    np.testing.assert_array_equal(res.x, w0)
+    assert res.gains is None
