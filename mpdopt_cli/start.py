@@ -12,8 +12,10 @@ well-posed problem:
   the phase's duration;
 * the motion reaches a region where the model is singular.
 
-:func:`finite_start` replaces such a start by a rule that needs no
-knowledge of the model, costs a few sweeps, and is deterministic:
+:func:`finite_start` replaces such a start by the first of two rules that
+gives one; neither needs knowledge of the model, both are deterministic,
+and the first costs eight sweeps, the second a few solves of problems
+shorter than the one asked (it runs only where the first cannot):
 
 **The failing phase shortened.**  Where the duration of the phase in which
 the rollout first fails is optimised, it is moved towards its lower bound,
@@ -35,14 +37,25 @@ survives, is a problem whose start is finite; its solve (the resolved
 default method, the file's continuation) is padded with the guess's
 controls over the steps cut off.  Where that start is still not finite, the
 prefix grows to half-way to the node where the padded rollout now fails,
-warm-started from the last solve, until the whole horizon is finite (at
-most log₂ N solves of problems shorter than the one asked).  A solved prefix
+warm-started from the last solve, until the whole horizon is finite (each
+prefix longer than the last; none as long as the phase).  A solved prefix
 ends near its point constraint's target, an easier state to go on from than
 the motion the guess was in.  The solves run on the same compiled model
 (:meth:`~mpdopt_cli.backends.layout.Layout.restart`), without the hard
 constraints (this is a start, not an answer).
 
-Tried and not kept (measured on the rover variants of ``bench/robustness.py``
+Measured on the two variants of ``bench/robustness.py`` whose u = 0 rollout
+is not finite, the default (``auto``) from the start of these rules:
+``rover-upright-liftoff`` 18 (the lifted phase's back-EMF damping at
+λh ≈ -3.1 with its 0.02 s step): the lifted phase shortened to 0.875 s,
+J = 19.684 converged (the second path, 41 iterations), where Ipopt
+(multiple shooting) ends at 225689.029; the prefix rule finds no finite
+start there (the step itself is unstable, at any prefix).
+``rover-upright-smooth`` 15 (no optimised duration): prefixes of 20 then
+29 of the lifted phase's 50 steps (202 iterations), a start at J 2.3e9 and
+J = 155801.418 at the iteration limit, where Ipopt ends at 4.15e9.
+
+Tried and not kept (measured on the same variants of ``bench/robustness.py``
 whose u = 0 rollout is not finite): a rollout with the feedback of a
 time-varying LQR about the initial state held still (the file's cost
 Hessians, the RK4 step's Jacobians, with and without the gaps of the guess
