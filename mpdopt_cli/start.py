@@ -49,8 +49,8 @@ is not finite, the default (``auto``) from the start of these rules:
 ``rover-upright-liftoff`` 18 (the lifted phase's back-EMF damping at
 λh ≈ -3.1 with its 0.02 s step): the lifted phase shortened to 0.875 s,
 J = 19.684 converged (the second path, 41 iterations), where Ipopt
-(multiple shooting) ends at 225689.029; the prefix rule finds no finite
-start there (the step itself is unstable, at any prefix).
+(multiple shooting) ends at 225689.029; the prefix rule alone gives no
+finite start there (hence the order of the rules).
 ``rover-upright-smooth`` 15 (no optimised duration): prefixes of 20 then
 29 of the lifted phase's 50 steps (202 iterations), a start at J 2.3e9 and
 J = 155801.418 at the iteration limit, where Ipopt ends at 4.15e9.
