@@ -6,7 +6,9 @@ solve`` pays it: importing the figure module (matplotlib), then each figure
 and the animation in the order :func:`mpdopt_cli.report.write_results` draws
 them (the first figure pays matplotlib's first-use costs: fonts, the Agg
 renderer), then the whole ``write_results`` once more into another folder
-(everything warm).  Medians over ``--runs`` fresh processes, wall seconds,
+(everything warm); then the whole ``write_results`` alone in a fresh
+process, with the figures drawn beside the GIF by a second process and
+without it ("serial").  Medians over ``--runs`` fresh processes, wall seconds,
 with the process's CPU seconds beside them (a busy machine inflates wall
 more than CPU).
 
@@ -39,6 +41,7 @@ wall, cpu = time.perf_counter, time.process_time
 out = {}
 def mark(name, t0, c0):
     out[name] = [wall() - t0, cpu() - c0]
+import sympy  # noqa: F401  (the solve before the write has loaded it)
 result = pickle.load(open(sys.argv[1], "rb"))
 folder = Path(sys.argv[2])
 folder.mkdir()
@@ -70,6 +73,25 @@ mark("write_results, warm", t0, c0)
 print(json.dumps(out))
 """
 
+#: The whole write as ``mpdopt solve`` pays it: a fresh process, nothing of
+#: matplotlib loaded; CPU includes the second process that draws figures
+#: (argv[3] "serial" keeps it all in one process).
+WHOLE = r"""
+import json, pickle, resource, sys, time
+from pathlib import Path
+import sympy  # noqa: F401  (the solve before the write has loaded it)
+result = pickle.load(open(sys.argv[1], "rb"))
+import mpdopt_cli.report.folder as folder
+if sys.argv[3] == "serial":
+    folder._can_fork = lambda: False
+t0, c0 = time.perf_counter(), time.process_time()
+folder.write_results(result, Path(sys.argv[2]))
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({f"write_results, fresh, {sys.argv[3]}":
+                  [time.perf_counter() - t0,
+                   time.process_time() - c0 + kids.ru_utime + kids.ru_stime]}))
+"""
+
 
 def solve(name: str, where: Path, cache: Path | None) -> Path:
     """Solve ``problems/NAME.toml`` on the tape backend and pickle the Result
@@ -85,12 +107,22 @@ def solve(name: str, where: Path, cache: Path | None) -> Path:
     return path
 
 
-def probe(pickled: Path, where: Path, k: int) -> dict[str, list[float]]:
-    folder = where / f"{pickled.stem}-{k}"
+def _run(code: str, *args: str) -> dict[str, list[float]]:
     env = dict(os.environ, MPDOPT_BACKGROUND_COMPILE="0")
-    done = subprocess.run([sys.executable, "-c", PROBE, str(pickled), str(folder)],
-                          capture_output=True, text=True, env=env, cwd=ROOT, check=True)
+    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True,
+                          text=True, env=env, cwd=ROOT, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def probe(pickled: Path, where: Path, k: int) -> dict[str, list[float]]:
+    """One fresh process timing the parts, then two timing the whole write."""
+    folder = where / f"{pickled.stem}-{k}"
+    out = _run(PROBE, str(pickled), str(folder))
+    whole = (WHOLE if "_can_fork" in (ROOT / "mpdopt_cli" / "report" / "folder.py").read_text()
+             else WHOLE.replace('folder._can_fork = lambda: False', 'pass'))
+    for mode in ("serial", "beside"):
+        out.update(_run(whole, str(pickled), str(folder) + f"-{mode}", mode))
+    return out
 
 
 def main() -> None:
@@ -112,7 +144,7 @@ def main() -> None:
             for key in samples[0]:
                 w = statistics.median(s[key][0] for s in samples)
                 c = statistics.median(s[key][1] for s in samples)
-                if not key.startswith("write_results"):
+                if not key.startswith("write_results"):  # the parts only
                     total_w, total_c = total_w + w, total_c + c
                 print(f"  {key:<22} {w:7.3f} ({c:.3f})")
             print(f"  {'first write, total':<22} {total_w:7.3f} ({total_c:.3f})")

@@ -328,7 +328,8 @@ class _Clock:
         from PIL import ImageDraw, ImageFont
 
         self._draw = ImageDraw.Draw
-        size = self.FONT_PT * fig.dpi / 72.0
+        # Whole pixels: pillow before 10.1 takes no fractional size.
+        size = max(1, round(self.FONT_PT * fig.dpi / 72.0))
         self._font = ImageFont.truetype(findfont(FontProperties(family="monospace")),
                                         size=size, layout_engine=ImageFont.Layout.BASIC)
         x, y = ax.transAxes.transform(self.AT)

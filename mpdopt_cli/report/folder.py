@@ -113,16 +113,20 @@ def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None
         None when no second process could be started (draw here).  Else a
         function that waits for it and returns its messages, or None when
         it failed or took longer than :data:`BESIDE_TIMEOUT_S` (it is then
-        killed: draw those figures here).
+        killed: draw those figures here); ``wait(stop=True)`` kills it at
+        once (the write is abandoned).
     """
     if not _can_fork():
         return None
+    from matplotlib.backends.backend_agg import RendererAgg
     from matplotlib.figure import Figure
 
     # matplotlib's lock around drawing a figure (its font and mathtext
-    # caches are shared), held across the fork: no other thread is drawing
-    # then, so the copy never inherits those caches half-way through a use.
-    render_lock = getattr(Figure, "_render_lock", None) or contextlib.nullcontext()
+    # caches are shared; RendererAgg.lock before 3.11), held across the
+    # fork: no other thread is drawing then, so the copy never inherits
+    # those caches half-way through a use.
+    render_lock = (getattr(Figure, "_render_lock", None) or getattr(RendererAgg, "lock", None)
+                   or contextlib.nullcontext())
     read, write = os.pipe()
     try:
         with render_lock, warnings.catch_warnings():
@@ -149,13 +153,13 @@ def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None
             os._exit(code)
     os.close(write)
 
-    def wait() -> list[str] | None:
-        deadline = time.monotonic() + BESIDE_TIMEOUT_S
+    def wait(stop: bool = False) -> list[str] | None:
+        deadline = time.monotonic() + (0.0 if stop else BESIDE_TIMEOUT_S)
         chunks = []
         try:
             while True:
                 ready, _, _ = select.select([read], [], [], max(0.0, deadline - time.monotonic()))
-                if not ready:  # too long: stop it, draw here
+                if not ready:  # too long (or not wanted any more): stop it
                     os.kill(pid, signal.SIGKILL)
                     break
                 chunk = os.read(read, 65536)
@@ -198,11 +202,16 @@ def _draw_all(result: Result, folder: Path, errors: list[str],
     wait = _draw_beside(lambda: draw_group(beside, [], None)) if beside and here else None
     if wait is None:
         here = names
-    draw_group(here, errors, on_warning)
-    if table is not None:
-        draw_or_record(ANIMATION_NAME, lambda: render_animation(result, table,
-                                                                folder / ANIMATION_NAME),
-                       errors, on_warning)
+    try:
+        draw_group(here, errors, on_warning)
+        if table is not None:
+            draw_or_record(ANIMATION_NAME, lambda: render_animation(result, table,
+                                                                    folder / ANIMATION_NAME),
+                           errors, on_warning)
+    except BaseException:
+        if wait is not None:
+            wait(stop=True)  # a bad animation table, Ctrl-C: nothing is kept
+        raise
     if wait is not None:
         theirs = wait()
         if theirs is None:

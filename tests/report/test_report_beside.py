@@ -89,3 +89,29 @@ def test_what_the_second_process_could_not_draw_is_reported(tmp_path, parser, mo
     assert len(errors) == 1 and "ValueError: no room for this figure" in errors[0]
     assert warnings == errors
     assert "cost.png" in _listing(out) and "animation.gif" in _listing(out)
+
+
+def test_a_bad_animation_table_stops_the_second_process(tmp_path, parser, monkeypatch):
+    from mpdopt_cli.errors import ProblemError
+
+    parent = os.getpid()
+    monkeypatch.setattr(figures, "draw_states",
+                        _in_the_copy(parent, lambda path: time.sleep(60)))
+    forked, fork = [], os.fork
+
+    def fork_and_note():
+        pid = fork()
+        if pid:
+            forked.append(pid)
+        return pid
+
+    monkeypatch.setattr(os, "fork", fork_and_note)
+    start = time.monotonic()
+    with pytest.raises(ProblemError):
+        write_results(make_result(problem_spec=_Spec(dict(ANIMATION, fps=0))),
+                      tmp_path / "out")
+    assert time.monotonic() - start < 30.0
+    assert list(tmp_path.iterdir()) == []
+    assert len(forked) == 1
+    with pytest.raises(ChildProcessError):  # the copy was stopped and reaped
+        os.waitpid(forked[0], os.WNOHANG)
