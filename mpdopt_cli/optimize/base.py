@@ -8,8 +8,8 @@ its status and message from the one table :data:`OUTCOMES`).  A method
 (:class:`Method`) supplies only what differs: its evaluation of the start
 and one accepted step at a time,
 
-    x_0 = P(x0);  f_0, g_0 = method.start(x_0)
-    x_{k+1}, f_{k+1}, g_{k+1} = method.step(state_k)   (or an outcome: a failure)
+    x_0, f_0, g_0 = method.start(P(x0))
+    x_{k+1}, f_{k+1}, g_{k+1} = method.step(state_k)   (or an outcome that ends the run)
 
 with ``P`` the projection onto the box bounds (bounds.py).  The
 line-search methods are one such method (:mod:`.descent`) over a search

@@ -197,3 +197,16 @@ def test_an_interrupt_in_ddps_first_rollout_ends_the_run_as_interrupted(prep, mo
     assert (res.cause, int(res.status), res.nit, res.cost_history) == ("interrupted", 3, 0, [])
     np.testing.assert_array_equal(res.x, w0)
     assert res.gains is None
+
+
+def test_a_solves_run_gives_each_method_its_own_arguments_and_no_unknown_one(prep):
+    from mpdopt_cli.api import _minimize
+
+    run = dict(method="ddp", line_search="wolfe", max_iter=2, tol=0.0, gtol=0.0,
+               stop="stationary", memory=30, bounds=None, fun_only=prep.layout.cost,
+               hessp=None)
+    w0 = prep.layout.initial()
+    assert _minimize(prep.layout, w0, None, run).nit == 2
+    assert _minimize(prep.layout, w0, None, {**run, "method": "lbfgs"}).line_search == "wolfe"
+    with pytest.raises(ValueError, match="no optimiser takes"):
+        _minimize(prep.layout, w0, None, {**run, "restarts": 3})
