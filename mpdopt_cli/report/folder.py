@@ -13,6 +13,11 @@ and ``summary.json`` are written first and last; a figure or the animation
 that cannot be drawn is reported in ``summary.json`` (``report_errors``)
 and does not stop the write.  Ctrl-C and SIGTERM during the write are held
 until the folder is in place.
+
+On Linux a forked copy of the process draws about half of the figures
+while this one draws the others and the animation (with a second core
+free, the drawing takes about half as long); the copy is waited for before
+``summary.json`` is written, and what it fails to draw is drawn here.
 """
 
 from __future__ import annotations
