@@ -75,7 +75,8 @@ print(json.dumps(out))
 
 #: The whole write as ``mpdopt solve`` pays it: a fresh process, nothing of
 #: matplotlib loaded; CPU includes the second process that draws figures
-#: (argv[3] "serial" keeps it all in one process).
+#: (argv[3] "serial" keeps it all in one process, "beside" uses the second
+#: process even on a busy machine).
 WHOLE = r"""
 import json, pickle, resource, sys, time
 from pathlib import Path
@@ -84,6 +85,8 @@ result = pickle.load(open(sys.argv[1], "rb"))
 import mpdopt_cli.report.folder as folder
 if sys.argv[3] == "serial":
     folder._can_fork = lambda: False
+elif hasattr(folder, "_spare_core"):
+    folder._spare_core = lambda: True  # the copy whatever the load
 t0, c0 = time.perf_counter(), time.process_time()
 folder.write_results(result, Path(sys.argv[2]))
 kids = resource.getrusage(resource.RUSAGE_CHILDREN)

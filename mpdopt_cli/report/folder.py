@@ -97,6 +97,21 @@ def _can_fork() -> bool:
     return sys.platform.startswith("linux") and hasattr(os, "fork")
 
 
+def _spare_core() -> bool:
+    """Whether a second process would find a core to itself.
+
+    On a machine whose cores are all busy the two processes only take
+    turns, and the copy's own start-up makes the write slower (measured:
+    +15 % on two busy cores, -25 % on two idle ones).
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return False
+    return cores >= 2 and load <= cores - 1.0
+
+
 def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None] | None:
     """Run ``draw`` in a forked copy of this process, beside the caller.
 
@@ -121,7 +136,7 @@ def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None
         killed: draw those figures here); ``wait(stop=True)`` kills it at
         once (the write is abandoned).
     """
-    if not _can_fork():
+    if not (_can_fork() and _spare_core()):
         return None
     from matplotlib.backends.backend_agg import RendererAgg
     from matplotlib.figure import Figure

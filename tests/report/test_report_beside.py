@@ -16,6 +16,12 @@ pytestmark = pytest.mark.skipif(not folder_module._can_fork(),
                                 reason="the second process is used on Linux only")
 
 
+@pytest.fixture(autouse=True)
+def _a_core_to_spare(monkeypatch):
+    # Whatever else runs on the machine: these tests are about the copy.
+    monkeypatch.setattr(folder_module, "_spare_core", lambda: True)
+
+
 class _Spec:
     def __init__(self, animation):
         self.output = type("Output", (), {"animation": animation})()

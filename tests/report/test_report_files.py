@@ -128,3 +128,18 @@ def test_read_results_errors_name_the_folder(tmp_path, spoil, match):
     with pytest.raises(ProblemError, match=match) as info:
         read_results(folder)
     assert info.value.file == str(folder)
+
+
+def test_the_second_drawing_process_only_where_a_core_is_free(monkeypatch):
+    import os
+
+    from mpdopt_cli.report import folder as folder_module
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    assert folder_module._spare_core()
+    monkeypatch.setattr(os, "getloadavg", lambda: (3.5, 3.0, 3.0))  # four busy cores
+    assert not folder_module._spare_core()
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert not folder_module._spare_core()  # one core: nothing to gain
