@@ -109,7 +109,8 @@ def _spare_core() -> bool:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):
         return False
-    return cores >= 2 and load <= cores - 1.0
+    # The load counts this process too: one core's worth of it is ours.
+    return cores >= 2 and load < cores - 0.5
 
 
 def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None] | None:
