@@ -189,8 +189,11 @@ def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None
                 chunks.append(chunk)
         finally:
             os.close(read)
-            _, status = os.waitpid(pid, 0)
-        if not (os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0):
+            try:
+                _, status = os.waitpid(pid, 0)
+            except ChildProcessError:  # reaped already (SIGCHLD ignored): trust the pipe
+                status = None
+        if status is not None and not (os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0):
             return None
         try:
             return [str(m) for m in json.loads(b"".join(chunks).decode("utf-8"))]

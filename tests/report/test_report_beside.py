@@ -121,3 +121,14 @@ def test_a_bad_animation_table_stops_the_second_process(tmp_path, parser, monkey
     assert len(forked) == 1
     with pytest.raises(ChildProcessError):  # the copy was stopped and reaped
         os.waitpid(forked[0], os.WNOHANG)
+
+
+def test_a_process_that_ignores_its_children_still_gets_their_figures(tmp_path, parser):
+    import signal
+
+    before = signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # children reaped by the kernel
+    try:
+        out = write_results(_result(), tmp_path / "out")
+    finally:
+        signal.signal(signal.SIGCHLD, before)
+    assert {"states.png", "controls.png", "cost.png", "animation.gif"} <= set(_listing(out))
