@@ -15,7 +15,7 @@ adjoint of q is 1 throughout, since J = q(t_P) + ...), k̄_s = h b_s/6 λ⁺ and
 l̄_s = h b_s/6; then for s = 4..1, X̄_s = f_xᵀ k̄_s + L_x l̄_s, ū += f_uᵀ k̄_s +
 L_u l̄_s, k̄_{s-1} += a_s h X̄_s, and λ = λ⁺ + Σ_s X̄_s.  The adjoints of the
 step h and of the phase's start time are accumulated alongside, which is
-what makes dJ/dT_i exact.  At each phase end λ jumps by ∇_x Φ_i (the source
+what makes dJ/dT_i exact.  At each phase end λ jumps by ∇_x Φ_i (the MPDopt
 paper's eq. 17).
 
 A phase with a reset (section 7) starts at x_start = R(x⁻, t_s) of the previous

@@ -75,7 +75,7 @@ def minimize(fun, x0, *, method: str = "lbfgs", max_iter: int = 1000, tol: float
         The stop tests (:class:`~mpdopt_cli.optimize.base.StopRule`):
         first-order stationarity at the scale of the start (also where the
         decrease left is below the round-off of J), or the decrease test
-        ``tol`` of the source paper beside ``gtol``.
+        ``tol`` of the MPDopt paper beside ``gtol``.
     **arguments
         The method's own (its ``arguments``).  The line-search methods:
         ``line_search`` ({"wolfe", "armijo", "brent"}: strong Wolfe,

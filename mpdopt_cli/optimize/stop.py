@@ -27,7 +27,7 @@ class StopRule:
     :func:`_at_roundoff`).  A small decrease, or a step that raised J, says
     nothing about stationarity and never stops the run.
 
-    ``stop = "decrease"``: the source paper's test, J_k - J_{k+1} < ``tol``
+    ``stop = "decrease"``: the MPDopt paper's test, J_k - J_{k+1} < ``tol``
     (absolute) after a step that lowered J, beside the absolute gradient
     test ``gtol``.
 
@@ -70,7 +70,7 @@ class StopRule:
         return None
 
     def decrease(self, decrease: float):
-        """(outcome key, values) when the paper's decrease test holds, else None."""
+        """(outcome key, values) when the MPDopt paper's decrease test holds, else None."""
         # tol = 0 leaves the decision to gtol; a rise in J is not convergence
         if self.stop == "decrease" and self.tol > 0 and 0 <= decrease < self.tol:
             return "tol", dict(decrease=float(decrease), tol=float(self.tol))

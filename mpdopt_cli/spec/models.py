@@ -250,7 +250,7 @@ class Solver(_Table):
     max_iter: int = Field(1000, ge=0, le=MAX_ITER, strict=True, description=(
         f"Iteration limit (0 to {MAX_ITER:,})."))
     tol: float = Field(1e-10, ge=0, allow_inf_nan=False, strict=True, description=(
-        'With stop = "decrease": stop when 0 <= J_k - J_{k+1} < tol (the source paper\'s test); '
+        'With stop = "decrease": stop when 0 <= J_k - J_{k+1} < tol (the MPDopt paper\'s test); '
         "0 turns it off and leaves the decision to gtol."))
     gtol: float = Field(1e-8, ge=0, allow_inf_nan=False, strict=True, description=(
         "Stop when the (projected) gradient's infinity norm < gtol (with stop = "

@@ -1,6 +1,6 @@
 """Exact line search: bracket a minimum, then Brent's method.
 
-This is the line search of the method's source paper: the step minimises the
+This is the line search of the MPDopt paper: the step minimises the
 cost along the ray to a relative tolerance on the step.  A minimum is first
 bracketed by golden-ratio expansion from the trial step (or golden
 contraction when the trial step already goes up or is not finite), then
