@@ -13,7 +13,6 @@ discrete adjoint) → optimiser → :class:`~mpdopt_cli.result.Result`.
 from __future__ import annotations
 
 import time
-from contextlib import nullcontext
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
@@ -52,7 +51,7 @@ class Prepared:
     """
 
     def __init__(self, problem: Problem, backend: str | None = None, *,
-                 repeated: bool = False) -> None:
+                 repeated: bool = False, batch=None) -> None:
         start = time.perf_counter()
         self.problem = problem
         hard = constraints.has_hard_constraints(problem)
@@ -67,7 +66,7 @@ class Prepared:
                 pass
             else:
                 name = auto_backend(self.compiled, problem.solver.method)
-        self.backend = make_backend(name, self.compiled)
+        self.backend = make_backend(name, self.compiled, batch=batch)
         sym = self.compiled.symbolic
         bounded = bool(np.isfinite(sym.control_lower).any() or np.isfinite(sym.control_upper).any())
         self.layout = Layout(self.backend, node_controls=sym.smoothing and bounded)
@@ -148,16 +147,18 @@ class Prepared:
 
 
 def prepare(problem: Problem | str | Path, *, backend: str | None = None,
-            repeated: bool = False) -> Prepared:
+            repeated: bool = False, batch=None) -> Prepared:
     """Validate (if given a path) and compile a problem.
 
     ``repeated``: the model will be solved many times (a closed loop), so
     ``backend = "auto"`` compiles its kernels instead of starting on the
     tape (see :func:`~mpdopt_cli.backends.tape_backend.auto_backend`).
+    ``batch``: a :class:`~mpdopt_cli.backends.lockstep.Session` whose
+    lock-step group a numpy-backend solve joins (see :func:`solve_many`).
     """
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
-    return Prepared(problem, backend, repeated=repeated)
+    return Prepared(problem, backend, repeated=repeated, batch=batch)
 
 
 def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None,
@@ -213,10 +214,16 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
         w0 = np.clip(w0, *bounds)
 
     compile_s += prep.warm(method)  # 0 when prepare() or an earlier solve did it
-    member = getattr(prep.backend, "member", None)  # a lock-step batch (backends/lockstep.py)
-    with member() if member is not None else nullcontext():
+    start = None  # what replaced a guess whose rollout is not finite (see start.py)
+    with prep.backend.member():  # a lock-step batch's member (backends/lockstep.py)
         solve_start = time.perf_counter()
         f0 = layout.cost(w0)
+        if not np.isfinite(f0) and requested == "auto" and init is None:
+            from .start import finite_start
+            start = finite_start(prep, w0)
+            if start is not None:
+                w0 = start.w
+                f0 = layout.cost(w0)
         outcome = None  # the constraints' outer loop, when there are hard constraints
         if not np.isfinite(f0):
             opt = None
@@ -246,7 +253,7 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                     outcome = _constrained(prep, w0, stages, run, callback, init)
                     opt, history, nit = outcome.opt, outcome.history, outcome.nit
                 else:
-                    opt, history, nit = _continue(layout, w0, stages, run, callback)
+                    opt, history, nit = _penalty_continuation(layout, w0, stages, run, callback)
                 if second is not None and opt.status != 3:
                     paths = [list(stages), second]
                     opt, history, nit, stages, others = _better(layout, w0, run, callback,
@@ -284,6 +291,8 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
                 message += ("; the other continuation path" + ("s" if len(others) > 1 else "")
                             + " ended at " + ", ".join(f"J = {o[0].fun:.9g} in {o[2]} iterations"
                                                        for o in others))
+            if start is not None:
+                message += f"; {start.note}"
             gnorm = float(opt.gradient_norm)
         solve_s = time.perf_counter() - solve_start
 
@@ -310,6 +319,8 @@ def solve(problem: Problem | str | Path | Prepared, *, method: str | None = None
     result.cause = cause
     result.nit, result.nfev = nit, layout.nfev
     result.cost_history = history
+    result.start = None if start is None else {"rule": start.rule, "note": start.note,
+                                                "nit": int(start.nit)}
     if opt is not None:
         result.gradient_norm = gnorm
         result.projected_gradient_norm = gnorm
@@ -365,7 +376,7 @@ def solve_many(problems: list[Problem | str | Path], *, inits: list[Any] | None 
 
     from .backends import lockstep
     with lockstep.session() as session:
-        preps = [prepare(p, backend=backend) for p in problems]
+        preps = [prepare(p, backend=backend, batch=session) for p in problems]
         with ThreadPoolExecutor(max_workers=max(1, min(width, len(preps)))) as pool:
             futures = [pool.submit(solve, prep, init=i, **options)
                        for prep, i in zip(preps, inits)]
@@ -473,7 +484,7 @@ def _better(layout: Layout, w0: np.ndarray, run: dict, callback, best, stages, p
     others : list
         The ``(opt, history, nit)`` of the path not kept.
     """
-    other = _continue(layout, w0, path, run, _offset(callback, best[2] if done is None
+    other = _penalty_continuation(layout, w0, path, run, _offset(callback, best[2] if done is None
                                                        else done))
     if other[0].status != 3 and other[0].fun < best[0].fun - \
             BETTER * max(abs(best[0].fun), 1.0):
@@ -492,7 +503,7 @@ def _offset(callback, nit: int):
     return shifted
 
 
-def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, callback):
+def _penalty_continuation(layout: Layout, w: np.ndarray, stages: list[float], run: dict, callback):
     """Penalty continuation: the scaled stages, then the solve as written.
 
     Returns
@@ -527,7 +538,7 @@ def _continue(layout: Layout, w: np.ndarray, stages: list[float], run: dict, cal
 
 
 def _staged(layout, w, stages, run, callback, history, true_p, true_cost):
-    """The stages of :func:`_continue`, then the solve as written."""
+    """The stages of :func:`_penalty_continuation`, then the solve as written."""
     nit = 0
     try:
         for k, factor in enumerate(stages):
@@ -553,7 +564,7 @@ def _staged(layout, w, stages, run, callback, history, true_p, true_cost):
 
 
 def _final(layout, w, stages, run, callback, history, nit):
-    """The last run of :func:`_continue`: the problem as written, from ``w``."""
+    """The last run of :func:`_penalty_continuation`: the problem as written, from ``w``."""
     def final_callback(state):
         if stages:
             state["stage"] = f"{len(stages) + 1}/{len(stages) + 1}"
@@ -571,15 +582,15 @@ def _final(layout, w, stages, run, callback, history, nit):
 
 def _constrained(prep: Prepared, w0: np.ndarray, stages: list[float], run: dict, callback,
                  init: Any):
-    """The augmented-Lagrangian outer loop around :func:`_continue` (first outer
+    """The augmented-Lagrangian outer loop around :func:`_penalty_continuation` (first outer
     iteration: with the penalty continuation of any soft point constraints)."""
     from .constraints import augmented
 
     def inner(w, options, each, first):
-        opt, _, nit = _continue(prep.layout, w, stages if first else [], options, each)
+        opt, _, nit = _penalty_continuation(prep.layout, w, stages if first else [], options, each)
         return opt, nit
 
-    previous = getattr(init, "constraint_state", None) if isinstance(init, Result) else None
+    previous = init.constraint_state if isinstance(init, Result) else None
     hard = prep.hard.on(prep.layout)
     return augmented.solve(prep.layout, hard.nodes, w0, run, inner,
                            tol=hard.tol, previous=previous, callback=callback)

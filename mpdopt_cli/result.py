@@ -152,6 +152,11 @@ class Result:
     #: Multipliers, penalties and scales of the final iterate (a warm start
     #: ``solve(init=result)`` goes on from them when the constraints are the same).
     constraint_state: Any = None
+    #: Where the default replaced an initial guess whose rollout is not
+    #: finite (:func:`mpdopt_cli.start.finite_start`): ``rule`` ("shortened"
+    #: or "prefix"), ``note`` (what was done) and ``nit`` (iterations the
+    #: rule's own solves took); None when the solve began at the guess.
+    start: dict[str, Any] | None = None
 
     @property
     def fun(self) -> float:
@@ -197,4 +202,5 @@ class Result:
             "failure": self.failure,
             "source": self.source,
             **({"report_errors": list(self.report_errors)} if self.report_errors else {}),
+            **({"start": dict(self.start)} if self.start is not None else {}),
         }

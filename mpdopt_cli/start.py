@@ -131,7 +131,7 @@ def finite_start(prep, w0: np.ndarray) -> Start | None:
     w, T = found
     with np.errstate(all="ignore"):
         f = layout.cost(w)
-    moved = [names[j] for j in layout.free if j != phase and T[j] != layout.split(w0)[1][j]]
+    moved = [names[j] for j in layout.optimised_phases if j != phase and T[j] != layout.split(w0)[1][j]]
     note = (f"{where}; started instead with that phase's duration shortened to {T[phase]:.6g} s"
             + (f" (the time moved to {', '.join(repr(n) for n in moved)})" if moved else "")
             + f", of eight durations towards its lower bound the one of least J ({f:.6g})")
@@ -156,14 +156,14 @@ def shortened(layout, w0: np.ndarray, phase: int) -> tuple[np.ndarray, np.ndarra
         ones); None where the phase's duration is not optimised, or no
         share gives a finite J.
     """
-    if phase not in layout.free:
+    if phase not in layout.optimised_phases:
         return None
     U, T0 = layout.split(w0)
     T0 = np.asarray(T0, float)
     lower, upper = _bounds(layout)
     if not np.isfinite(lower[phase]) or lower[phase] >= T0[phase]:
         return None
-    others = [j for j in layout.free if j != phase]
+    others = [j for j in layout.optimised_phases if j != phase]
     best = None
     for share in SHARES:
         T = T0.copy()

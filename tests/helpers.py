@@ -80,7 +80,7 @@ def complex_step_gradient(prep: Prepared, w: np.ndarray, eps: float = 1e-30) -> 
 def random_w(prep: Prepared, seed: int = 0, scale: float = 0.5) -> np.ndarray:
     rng = np.random.default_rng(seed)
     w = prep.layout.initial() + scale * rng.standard_normal(prep.layout.size)
-    n_dur = len(prep.layout.free)
+    n_dur = len(prep.layout.optimised_phases)
     if n_dur:
-        w[-n_dur:] = prep.layout.durations0[prep.layout.free] * (1 + 0.1 * rng.random(n_dur))
+        w[-n_dur:] = prep.layout.durations0[prep.layout.optimised_phases] * (1 + 0.1 * rng.random(n_dur))
     return w

@@ -13,7 +13,6 @@ from __future__ import annotations
 import importlib
 
 from ..errors import ProblemError
-from . import lockstep
 from .base import Backend, Evaluation
 from .layout import Layout
 from .numpy_backend import NumpyBackend
@@ -32,19 +31,7 @@ def backend_class(name: str) -> type[Backend]:
     return getattr(importlib.import_module(module), attr)
 
 
-class _Ambient:
-    """The default of :func:`make_backend`'s ``batch``: see there."""
-
-    def __repr__(self) -> str:
-        return "AMBIENT"
-
-
-#: ``make_backend(..., batch=AMBIENT)``: the session of the enclosing
-#: :func:`lockstep.session` block, or none outside one.
-AMBIENT = _Ambient()
-
-
-def make_backend(name: str, model, *, batch=AMBIENT) -> Backend:
+def make_backend(name: str, model, *, batch=None) -> Backend:
     """Build the backend called ``name`` (``"auto"``, ``"numba"``, ``"numpy"``, ``"tape"``).
 
     Parameters
@@ -56,9 +43,10 @@ def make_backend(name: str, model, *, batch=AMBIENT) -> Backend:
     batch : lockstep.Session or None
         The lock-step session whose group the numpy backend joins (its
         sweeps are batched with those of the other solves of the same
-        model); None for a backend of its own.  The other backends run
-        alone either way.  By default (:data:`AMBIENT`) the session of the
-        enclosing :func:`lockstep.session` block, if any.
+        model); None (the default) for a backend of its own.  The other
+        backends run alone either way.  A batch's solves are given their
+        session by whoever runs them (:func:`mpdopt_cli.api.solve_many`, the
+        lock-step batch of ``mpdopt batch``): nothing global decides it.
 
     Raises
     ------
@@ -73,13 +61,10 @@ def make_backend(name: str, model, *, batch=AMBIENT) -> Backend:
     if name not in BACKENDS:
         raise ProblemError(f"unknown backend '{name}'; choose one of: auto, "
                            + ", ".join(sorted(BACKENDS)), path="solver.backend")
-    if name == "numpy":
-        if batch is AMBIENT:
-            batch = lockstep.current()
-        if batch is not None:  # solves of one model batch their sweeps
-            return batch.backend(model)
+    if name == "numpy" and batch is not None:  # solves of one model batch their sweeps
+        return batch.backend(model)
     return backend_class(name)(model)
 
 
-__all__ = ["AMBIENT", "BACKENDS", "Backend", "Evaluation", "Layout", "NumpyBackend",
+__all__ = ["BACKENDS", "Backend", "Evaluation", "Layout", "NumpyBackend",
            "backend_class", "make_backend"]

@@ -152,7 +152,7 @@ class Backend(ABC):
       :attr:`complex_ok`,
     * override :meth:`_resized` when it holds buffers sized by the steps,
     * and set, or override, whichever of the optional parts below it has
-      (:attr:`cost_and_gradient`, :attr:`stagewise`, :attr:`module`,
+      (:attr:`cost_and_gradient`, :meth:`stagewise`, :attr:`module`,
       :attr:`cold`, :meth:`member`, a faster :meth:`cost`).
 
     Parameters
@@ -176,12 +176,6 @@ class Backend(ABC):
     #: array in it and in :meth:`cost`.  None: no such path (``Layout``
     #: then evaluates through :meth:`evaluate`).
     cost_and_gradient: Callable | None = None
-
-    #: ``stagewise(durations, *, x0, t0, steps)``: the ddp method's stage
-    #: kernels run by this backend itself (the tape's interpreted ones);
-    #: None where the ddp method generates compiled kernels from
-    #: :attr:`module` or the model.
-    stagewise: Callable | None = None
 
     #: The generated module of compiled kernels (its ``sweep`` and per-phase
     #: functions), which the ddp method's kernels build on; None for a
@@ -225,6 +219,33 @@ class Backend(ABC):
         every other backend it does nothing.
         """
         return nullcontext(self)
+
+    def stagewise(self, durations: bool = False, *, x0=None, t0: float = 0.0, steps=None):
+        """The ddp method's stage kernels of this model, for a start and grid.
+
+        What the method consumes (:mod:`mpdopt_cli.optimize.ddp`): the
+        stage data (A, B, the stage Hessians, dJ/dU), the Riccati pass and
+        the feedback rollout, as a
+        :class:`~mpdopt_cli.backends.numba_stagewise.Stagewise`.  By default
+        the model's compiled kernels, generated and compiled (or loaded from
+        the cache) from :attr:`module` (generated here too where the backend
+        has none); a backend that runs them another way overrides it (the
+        tape's interpreted kernels).  Called once per backend; restarted
+        copies share the result through :attr:`shared`.
+
+        Parameters
+        ----------
+        durations : bool
+            Whether the phase durations are states of the recursion
+            (optimised durations).
+        x0, t0, steps
+            The start state, start time (s) and step counts of the kernels.
+        """
+        from .numba_backend import load_module
+        from .numba_stagewise import Stagewise
+
+        sweep = self.module if self.module is not None else load_module(self.model)[0]
+        return Stagewise(self.model, sweep, durations=durations, x0=x0, t0=t0, steps=steps)
 
     def restarted(self, x0=None, t0: float = 0.0, steps=None) -> "Backend":
         """A backend over the same compiled model and code that starts elsewhere.

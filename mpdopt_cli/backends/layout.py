@@ -170,22 +170,3 @@ class Layout(DecisionVector):
     def sharing(self, z: np.ndarray, gz: np.ndarray) -> np.ndarray:
         """The durations that move with z (:meth:`HorizonProjection.sharing`)."""
         return self.projection.sharing(z, gz)
-
-    # -- former names, read by modules written against them ------------------
-
-    @property
-    def free(self) -> list[int]:
-        """Former name of :attr:`optimised_phases` (the phase indices, not a mask)."""
-        return self.optimised_phases
-
-    @property
-    def _share(self) -> tuple:
-        """Former name of the projection's :attr:`HorizonProjection.share`."""
-        return self.projection.share
-
-    def _consistency(self, w: np.ndarray) -> tuple[float, np.ndarray]:
-        """Former name of :meth:`Objective.consistency`."""
-        return self.objective.consistency(w)
-
-    _off_manifold = staticmethod(HorizonProjection.off_manifold)
-    _flat = DecisionVector.split_flat

@@ -19,9 +19,8 @@ complex-step one, goes straight to the backend.
 
 A solve joins a session through the backend it is prepared with:
 ``make_backend("numpy", model, batch=session)`` returns a member backend of
-the session's group for that model.  Inside a :func:`session` block the
-session is also ``make_backend``'s default (:data:`~mpdopt_cli.backends.AMBIENT`),
-for callers that do not pass one down.
+the session's group for that model (``prepare(problem, batch=session)``
+passes it there); nothing global makes a backend a member.
 
 >>> with lockstep.session() as batch:     # doctest: +SKIP
 ...     backends = [make_backend("numpy", model, batch=batch) for _ in runs]
@@ -230,22 +229,11 @@ class Session:
         return total
 
 
-#: The session of the innermost :func:`session` block (None outside one):
-#: what ``make_backend`` uses when not given a ``batch``.
-_CURRENT: Session | None = None
-
-
 @contextmanager
 def session():
-    """A new :class:`Session`, the default ``batch`` of ``make_backend`` while the block runs."""
-    global _CURRENT
-    previous, _CURRENT = _CURRENT, Session()
-    try:
-        yield _CURRENT
-    finally:
-        _CURRENT = previous
+    """A new :class:`Session` for the block's solves.
 
-
-def current() -> Session | None:
-    """The session of the innermost :func:`session` block, if any."""
-    return _CURRENT
+    Each solve joins it explicitly, ``make_backend("numpy", model,
+    batch=session)`` (or ``prepare(problem, batch=session)``).
+    """
+    yield Session()

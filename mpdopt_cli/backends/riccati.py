@@ -181,28 +181,32 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
 
 
 @njit(cache=True, error_model="numpy")
-def shifted_newton_step(M, r, last, delta0, delta_min, delta_max, dz):
+def shifted_newton_step(M, r, last, schedule, dz):
     """dz = -(M + δI)⁻¹ r for symmetric M (a few rows), δ on the inertia schedule.
 
-    δ = 0 if M is positive definite; else from ``last`` / 3 (``delta0`` when
-    ``last`` is 0), ×100 when ``last`` is 0 and ×8 otherwise, until the
-    Cholesky factorisation of M + δI succeeds.
+    ``schedule`` = (first, least, most, first_growth, growth, memory), the
+    fields of :class:`mpdopt_cli.optimize.ddp.InertiaSchedule` (its
+    :meth:`~mpdopt_cli.optimize.ddp.InertiaSchedule.constants`): δ = 0 if M
+    is positive definite; else ``first`` when ``last`` is 0, or ``last`` /
+    memory (at least ``least``); then ×first_growth when ``last`` is 0 and
+    ×growth otherwise, until the Cholesky factorisation of M + δI succeeds.
 
     Returns
     -------
     float
-        The δ used, or -1 when none up to ``delta_max`` works (M not finite).
+        The δ used, or -1 when none up to ``most`` works (M not finite).
     """
+    first, least, most, first_growth, growth, memory = schedule
     n = M.shape[0]
     L = np.zeros((n, n))
     every = np.arange(n)
     delta = 0.0
     while not _cholesky(M, every, n, delta, L):
         if delta == 0.0:
-            delta = delta0 if last == 0.0 else max(delta_min, last / 3.0)
+            delta = first if last == 0.0 else max(least, last / memory)
         else:
-            delta *= 100.0 if last == 0.0 else 8.0
-        if delta > delta_max:
+            delta *= first_growth if last == 0.0 else growth
+        if delta > most:
             return -1.0
     for i in range(n):
         dz[i] = -r[i]

@@ -103,11 +103,8 @@ def validate(file: Path, overrides: list[str]):
     if problem.solver.method == "ddp":
         # Asked by name, ddp must apply ("auto" falls back on lbfgs).  Its
         # module loads numba (it compiles nothing here): only for such files.
-        from ..optimize.ddp import applicable
-        why = applicable(layout)
-        if why is not None:
-            raise ProblemError(f'method "ddp" does not apply: {why}; use "lbfgs"',
-                               path="solver.method")
+        from ..optimize.ddp import StagewiseNewton
+        StagewiseNewton.require(layout)
     return problem, compiled, layout
 
 

@@ -71,8 +71,12 @@ def _save_elsewhere(result, folder: Path, error: OSError) -> MpdoptError:
 def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | None = None,
               method: str | None = None, max_iter: int | None = None,
               backend: str | None = None, init: Path | None = None, quiet: bool = False,
-              as_json: bool = False, figures: bool = True) -> int:
-    """Everything ``mpdopt solve`` does; returns the exit code."""
+              as_json: bool = False, figures: bool = True, batch=None) -> int:
+    """Everything ``mpdopt solve`` does; returns the exit code.
+
+    ``batch``: the lock-step session the solve joins (``mpdopt batch
+    --lockstep``; see :func:`mpdopt_cli.api.prepare`).
+    """
     t0 = time.perf_counter()
     problem = load_problem(file, overrides or [])
     if method is not None:
@@ -84,7 +88,7 @@ def run_solve(file: Path, *, out: Path | None = None, overrides: list[str] | Non
     warm = _read_init(init) if init is not None else None
     progress = Progress(enabled=not quiet)
     progress.note(f"compiling {problem.name} ...")
-    prep = api.prepare(problem, backend=backend)
+    prep = api.prepare(problem, backend=backend, batch=batch)
     if not isinstance(problem.output.animation, bool):
         # A mistake in the animation table is bad input: report it before solving.
         plan_animation(problem.output.animation, list(problem.states),

@@ -112,13 +112,15 @@ def new_record(spec: RunSpec, status: str, message: str = "", *, cost: float | N
             "message": message, "exit_code": exit_code, "sweep": dict(spec.sweep)}
 
 
-def run_one(spec: RunSpec, options: RunOptions) -> dict[str, Any]:
+def run_one(spec: RunSpec, options: RunOptions, batch=None) -> dict[str, Any]:
     """Solve one run of the batch; never raises.
 
     Parameters
     ----------
     spec : RunSpec
     options : RunOptions
+    batch : lockstep.Session, optional
+        The lock-step session the run joins (threads of one process).
 
     Returns
     -------
@@ -140,7 +142,7 @@ def run_one(spec: RunSpec, options: RunOptions) -> dict[str, Any]:
         code = run_solve(Path(spec.path), out=Path(spec.folder_abs),
                          overrides=list(spec.overrides), method=options.method,
                          max_iter=options.max_iter, backend=options.backend,
-                         quiet=True, figures=options.figures)
+                         quiet=True, figures=options.figures, batch=batch)
     except ProblemError as exc:
         if exc.file == spec.path:  # name the file as the user did
             exc = ProblemError(exc.message, file=spec.file, path=exc.path, hint=exc.hint)
@@ -443,7 +445,7 @@ def run_lockstep(specs: Sequence[RunSpec], options: RunOptions, on_done: OnDone,
         if limit is not None:
             deadlines[me] = time.monotonic() + limit
         try:
-            record = run_one(spec, options)
+            record = run_one(spec, options, batch=session)
         finally:
             deadline = deadlines.pop(me, math.inf)
         if record["status"] == "interrupted" and time.monotonic() >= deadline \

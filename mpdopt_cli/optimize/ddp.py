@@ -96,6 +96,10 @@ class InertiaSchedule:
     growth: float = 8.0
     memory: float = 3.0
 
+    def constants(self) -> tuple[float, float, float, float, float, float]:
+        """The fields in order, as :func:`~mpdopt_cli.backends.riccati.shifted_newton_step` takes them."""
+        return (self.first, self.least, self.most, self.first_growth, self.growth, self.memory)
+
     def after(self, delta: float, last: float) -> float:
         """The δ to try after ``delta`` failed; ``last`` the last shift a step needed (0: none)."""
         if delta == 0.0:
@@ -113,7 +117,7 @@ def applicable(layout) -> str | None:
         return "it works on the model's inputs, and bounded smoothed controls are node values"
     if layout.m == 0:
         return "the problem has no controls"
-    terms = getattr(layout, "node_terms", None)
+    terms = layout.node_terms
     if terms is not None:
         if not callable(getattr(terms, "hessian", None)):
             return "its node terms have no second derivatives"
@@ -241,24 +245,15 @@ def stagewise_for(layout):
 def _kernels(layout):
     """New stagewise kernels for ``layout`` (see :func:`stagewise_for`)."""
     backend = layout.backend
-    durations = bool(layout.free)
+    durations = bool(layout.optimised_phases)
     key = ("stagewise", durations)
     base = backend.shared.get(key)
     if base is not None:
         return base.restarted(backend.x0, float(backend.t0), layout.steps)
-    # The tape backend interprets the kernels (nothing compiled per model);
-    # every other backend's model gets them generated and compiled, on the
-    # compiled backend from the sweep module it already loaded.
-    own = getattr(backend, "stagewise", None)
-    kernels = None if own is None else own(durations, x0=backend.x0, t0=float(backend.t0),
-                                           steps=layout.steps)
-    if kernels is None:
-        from ..backends.numba_backend import load_module as load_sweep
-        from ..backends.numba_stagewise import Stagewise
-
-        sweep = getattr(backend, "module", None) or load_sweep(layout.model)[0]
-        kernels = Stagewise(layout.model, sweep, durations=durations, x0=backend.x0,
-                            t0=float(backend.t0), steps=layout.steps)
+    # what the method consumes, built by the backend from its model
+    # (Backend.stagewise: compiled kernels, or the tape's interpreted ones)
+    kernels = backend.stagewise(durations, x0=backend.x0, t0=float(backend.t0),
+                                steps=layout.steps)
     backend.shared[key] = kernels
     return kernels
 
@@ -268,7 +263,7 @@ class _Durations:
 
     def __init__(self, layout, bounds) -> None:
         self.layout = layout
-        self.nz = len(layout.free)
+        self.nz = len(layout.optimised_phases)
         nc = layout.n_controls
         self.lo = np.full(self.nz, -np.inf) if bounds is None else np.asarray(bounds[0])[nc:]
         self.hi = np.full(self.nz, np.inf) if bounds is None else np.asarray(bounds[1])[nc:]
@@ -290,7 +285,7 @@ class _Durations:
         """The consistency term (0 without a horizon) and its gradient in z."""
         if self.layout.horizon is None:
             return 0.0, np.zeros(self.nz)
-        pen, g = self.layout._consistency(self._full(z))
+        pen, g = self.layout.objective.consistency(self._full(z))
         return pen, np.asarray(g[self.layout.n_controls:], float)
 
     def jacobian(self, z, gT) -> np.ndarray:
@@ -304,13 +299,13 @@ class _Durations:
         J = np.zeros((len(lay.steps), self.nz))
         Jz = np.eye(self.nz)
         if lay.horizon is not None:
-            free = lay.sharing(z, np.asarray(gT)[lay.free])
+            free = lay.sharing(z, np.asarray(gT)[lay.optimised_phases])
             self.sharing = free
             Jz = np.zeros((self.nz, self.nz))
             idx = np.flatnonzero(free)
             if idx.size:
                 Jz[np.ix_(idx, idx)] = np.eye(idx.size) - 1.0 / idx.size
-        J[lay.free, :] = Jz
+        J[lay.optimised_phases, :] = Jz
         return J
 
     def reach(self, z, dz) -> float:
@@ -326,7 +321,7 @@ class _Durations:
         if lay.horizon is None or free is None or not free.any() or not dz.any():
             return 1.0
         T, _ = lay.project(z)
-        total, lo, hi = lay._share
+        total, lo, hi = lay.projection.share
         lo = np.broadcast_to(lo, z.shape)
         hi = np.broadcast_to(hi, z.shape)
         tau = float(np.mean(z[free] - T[free]))
@@ -353,8 +348,8 @@ class _Durations:
         if lay.horizon is None:
             return np.zeros((self.nz, self.nz))
         _, free = lay.project(z)
-        cols = [lay._off_manifold(lay._off_manifold(e, free), free) for e in np.eye(self.nz)]
-        return lay.CONSISTENCY * np.array(cols).T
+        cols = [lay.projection.off_manifold(lay.projection.off_manifold(e, free), free) for e in np.eye(self.nz)]
+        return lay.projection.CONSISTENCY * np.array(cols).T
 
     def step(self, kern, z, J, gpen, n):
         """Newton step δz from the recursion's start value.
@@ -381,7 +376,7 @@ class _Durations:
             Mf = np.ascontiguousarray(0.5 * (Mf + Mf.T))
             dzf = np.empty(fi.size)
             shift = shifted_newton_step(Mf, np.ascontiguousarray(r[fi]), self.delta_last,
-                                        INERTIA.first, INERTIA.least, INERTIA.most, dzf)
+                                        INERTIA.constants(), dzf)
             if shift < 0.0:
                 return None
             if shift > 0.0:
@@ -455,10 +450,9 @@ class StagewiseNewton(Method):
         """Build the layout's kernels (their constructor runs every kernel once) and,
         with optimised durations, compile the durations' shifted Newton step."""
         stagewise_for(layout)
-        if len(layout.free):
+        if len(layout.optimised_phases):
             one = np.ones((1, 1))
-            shifted_newton_step(one, np.ones(1), 0.0, INERTIA.first, INERTIA.least,
-                                INERTIA.most, np.empty(1))
+            shifted_newton_step(one, np.ones(1), 0.0, INERTIA.constants(), np.empty(1))
 
     def __init__(self, layout, shape, box: Box, options: dict) -> None:
         from ..backends import Layout

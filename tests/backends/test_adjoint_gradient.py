@@ -169,5 +169,5 @@ def test_lean_gradient_is_the_evaluation_gradient():
     w = random_w(prep, seed=4)
     J, g = lay.fun(w)
     ev = lay.evaluate(w)
-    assert J == ev.cost + lay._consistency(w)[0]
-    assert np.array_equal(g, lay.gradient_vector(ev, w) + lay._consistency(w)[1])
+    assert J == ev.cost + lay.objective.consistency(w)[0]
+    assert np.array_equal(g, lay.gradient_vector(ev, w) + lay.objective.consistency(w)[1])

@@ -54,8 +54,9 @@ def test_every_registered_backend_is_a_backend_and_declares_the_contract(name):
 
 def test_a_minimal_backend_gets_the_declared_defaults(small):
     b = _Minimal(small.compiled)
-    assert (b.complex_ok, b.cost_and_gradient, b.stagewise, b.module, b.cold) == \
-        (False, None, None, None, None)
+    assert (b.complex_ok, b.cost_and_gradient, b.module, b.cold) == (False, None, None, None)
+    # ddp's kernels by default: the model's compiled ones (Backend.stagewise)
+    assert type(b).stagewise is Backend.stagewise
     assert b.compile_time == 0.0
     with b.member() as inside:  # a context that does nothing
         assert inside is b
@@ -107,12 +108,12 @@ def test_the_lockstep_session_is_passed_explicitly(small):
     mine = lockstep.Session()
     member = make_backend("numpy", model, batch=mine)  # no session block needed
     assert isinstance(member, LockstepBackend) and member.group in mine.groups.values()
-    with lockstep.session() as ambient:
+    with lockstep.session() as block:
         assert type(make_backend("numpy", model, batch=None)) is NumpyBackend
         other = make_backend("numpy", model, batch=mine)
-        assert other.group is member.group and not ambient.groups
-        # the block's session is the default for callers that pass none
-        assert make_backend("numpy", model).group in ambient.groups.values()
+        assert other.group is member.group and not block.groups
+        # nothing global: inside a session block a backend given none is its own
+        assert type(make_backend("numpy", model)) is NumpyBackend and not block.groups
     # the other backends never batch
     assert type(make_backend("tape", model, batch=mine)).__name__ == "TapeBackend"
     assert type(make_backend("numpy", model)) is NumpyBackend  # outside any block

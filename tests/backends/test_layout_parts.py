@@ -54,11 +54,10 @@ def test_node_controls_are_the_running_sum_of_the_rates(timed):
     np.testing.assert_allclose(np.concatenate(V2), np.concatenate(V), rtol=1e-12)
 
 
-def test_layout_free_is_a_read_only_name_of_the_optimised_phases(timed):
+def test_the_optimised_phases_are_phase_indices(timed):
     lay = timed.layout
-    assert lay.free is lay.optimised_phases and lay.optimised_phases == [0, 1]
-    with pytest.raises(AttributeError):
-        lay.free = [0]
+    assert lay.optimised_phases == [0, 1]
+    assert not hasattr(lay, "free")  # the former name, which read like a mask
 
 
 def test_consistency_gradient_matches_central_differences():

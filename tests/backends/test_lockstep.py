@@ -93,7 +93,7 @@ def test_groups_part_by_model_and_count_the_batching():
     """Two step counts make two groups; each batches its own members' sweeps."""
     problems = [_problem(a=a, steps=s) for s in (6, 8) for a in (1.0, 1.2, 1.4)]
     with lockstep.session() as session:
-        preps = [_prepare(p) for p in problems]
+        preps = [_prepare(p, session) for p in problems]
         results = _in_threads([lambda p=p: solve(p) for p in preps])
     alone = [solve(p, backend="numpy") for p in problems]
     assert [r.cost for r in results] == [r.cost for r in alone]
@@ -113,7 +113,7 @@ def test_groups_part_by_model_and_count_the_batching():
 def test_stop_interrupts_every_member():
     problems = [_problem(a=a) for a in (1.0, 1.5)]
     with lockstep.session() as session:
-        preps = [_prepare(p) for p in problems]
+        preps = [_prepare(p, session) for p in problems]
 
         def stop_after_two(state):
             if state.nit >= 2:
@@ -132,9 +132,9 @@ def test_outside_a_session_numpy_is_the_plain_backend():
     assert not isinstance(backend, lockstep.LockstepBackend)
 
 
-def _prepare(problem):
+def _prepare(problem, session):
     from mpdopt_cli.api import prepare
-    return prepare(problem, backend="numpy")
+    return prepare(problem, backend="numpy", batch=session)
 
 
 def _in_threads(fns):

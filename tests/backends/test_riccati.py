@@ -6,6 +6,8 @@ import pytest
 from mpdopt_cli.backends.riccati import shifted_newton_step
 
 D0, DMIN, DMAX = 1e-4, 1e-20, 1e40
+#: Ipopt's schedule, written out independently of the method's table
+SCHEDULE = (D0, DMIN, DMAX, 100.0, 8.0, 3.0)
 
 
 def _schedule(M, last):
@@ -33,7 +35,7 @@ def test_shifted_newton_step_is_numpy_solve_with_the_schedule(shift, last):
     M = Q @ np.diag([0.3, 2.0, 9.0]) @ Q.T + shift * np.eye(3)
     r = rng.standard_normal(3)
     dz = np.empty(3)
-    delta = shifted_newton_step(M, r, last, D0, DMIN, DMAX, dz)
+    delta = shifted_newton_step(M, r, last, SCHEDULE, dz)
     assert delta == _schedule(M, last)
     assert (delta == 0.0) == (shift == 0.0)
     ref = -np.linalg.solve(M + delta * np.eye(3), r)
@@ -42,7 +44,7 @@ def test_shifted_newton_step_is_numpy_solve_with_the_schedule(shift, last):
 
 def test_shifted_newton_step_refuses_a_matrix_that_is_not_finite():
     M = np.array([[np.nan, 0.0], [0.0, 1.0]])
-    assert shifted_newton_step(M, np.ones(2), 0.0, D0, DMIN, DMAX, np.empty(2)) == -1.0
+    assert shifted_newton_step(M, np.ones(2), 0.0, SCHEDULE, np.empty(2)) == -1.0
 
 
 @pytest.mark.parametrize("n, m", [(4, 1), (3, 2)])

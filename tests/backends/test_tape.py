@@ -74,7 +74,7 @@ def test_tape_is_the_compiled_arithmetic(case):
     tape = prepared(problem_dict(**case), "tape")
     fast = NumbaBackend(tape.compiled)  # (the sweep module only: no method's kernels)
     w = random_w(tape, seed=4)
-    U, T = tape.layout._flat(w)
+    U, T = tape.layout.split_flat(w)
     J0, g0, gT0 = fast.cost_and_gradient(U, T)
     J1, g1, gT1 = tape.backend.cost_and_gradient(U, T)
     assert J1 == J0 and np.array_equal(g1, g0) and np.array_equal(gT1, gT0)

@@ -79,7 +79,7 @@ def _complex_step(layout, w, eps=1e-30):
 def test_gradient_through_resets_matches_complex_step(smoothing):
     prep = _prepared(smoothing, "numpy")
     layout = prep.layout
-    assert layout.free == [0, 1] and layout.node_terms is not None
+    assert layout.optimised_phases == [0, 1] and layout.node_terms is not None
     w = _point(prep)
     J, g = layout.fun(w)
     cs = _complex_step(layout, w)

@@ -72,7 +72,7 @@ def prepared(request):
 def test_ddp_applies(prepared):
     _, prep = prepared
     layout = prep.layout
-    assert layout.free and layout.node_terms is not None
+    assert layout.optimised_phases and layout.node_terms is not None
     assert ddp.applicable(layout) is None
 
 
@@ -164,5 +164,5 @@ def test_auto_picks_ddp_for_a_guarded_problem():
     data = guarded()
     data["solver"]["method"] = "auto"
     prep = api.prepare(problem_from_dict(data))
-    assert prep.layout.node_terms is not None and prep.layout.free
+    assert prep.layout.node_terms is not None and prep.layout.optimised_phases
     assert prep.method == "ddp"

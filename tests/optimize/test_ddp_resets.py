@@ -138,7 +138,7 @@ def _point(prep):
     in T: far from them its reduced Hessian is not)."""
     layout = prep.layout
     w = layout.initial()
-    if layout.free:
+    if layout.optimised_phases:
         w = solve(prep, method="lbfgs", gtol=1e-6).w
     return w + 0.3 * np.sin(np.arange(layout.size) * 1.1 + 2.0)
 

@@ -174,3 +174,16 @@ def test_without_a_horizon_only_the_failing_phase_moves():
     assert T[0] == T0[0] and T[1] < T0[1]
     assert np.isfinite(layout.cost(w))
     assert "moved" not in note
+
+
+def test_the_default_replaces_a_start_that_is_not_finite(prep, fixed):
+    """Through api.solve: the default begins at the replaced start and says so
+    (message and summary), a method asked by name still refuses the guess."""
+    for p, rule, J in ((prep, "shortened", 0.199628399559169),
+                       (fixed, "prefix", 0.292284933034774)):
+        res = solve(p)
+        assert res.success, res.message
+        assert res.start["rule"] == rule and "started instead" in res.message
+        assert res.summary()["start"]["rule"] == rule
+        assert res.cost == pytest.approx(J, rel=1e-9)
+    assert solve(fixed, method="lbfgs").cause == "trajectory_not_finite"

@@ -142,8 +142,7 @@ def test_the_durations_shift_follows_the_one_schedule(last):
             expected = delta
     M = np.diag([-0.5, 1.0])
     dz = np.empty(2)
-    got = shifted_newton_step(M, np.array([1.0, 1.0]), last, INERTIA.first, INERTIA.least,
-                              INERTIA.most, dz)
+    got = shifted_newton_step(M, np.array([1.0, 1.0]), last, INERTIA.constants(), dz)
     assert got == expected
     np.testing.assert_allclose((M + got * np.eye(2)) @ dz, [-1.0, -1.0], rtol=1e-12)
 
