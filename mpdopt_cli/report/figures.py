@@ -397,6 +397,7 @@ def draw_cost(runs: Sequence[Run], path: Path) -> Path:
         _no_data(ax, "no cost history")
     elif np.all(values > 0):
         ax.set_yscale("log")
+        _minor_marks(ax)
     else:
         # Linear within a decade of the smallest |J| that is not 0 (at most
         # eight decades below the largest), logarithmic beyond.
@@ -417,6 +418,43 @@ def draw_cost(runs: Sequence[Run], path: Path) -> Path:
         fig.suptitle(_title(runs, "cost"))
     _legend(fig, runs)
     return save_figure(fig, path)
+
+
+def _minor_marks(ax: Axes) -> None:
+    """The minor ticks of a log y axis over several decades as one artist.
+
+    They carry no labels there, only marks, and matplotlib makes a tick
+    object for each (dozens on a long cost history, most of the time of
+    cost.png); one line of tick-shaped markers at the same places draws the
+    same marks.  The limits are fixed first, as the marks are placed for them.
+    """
+    import matplotlib
+    from matplotlib.lines import Line2D
+    from matplotlib.markers import TICKLEFT
+    from matplotlib.ticker import NullLocator
+
+    lo, hi = ax.get_ylim()
+    if not (0 < lo < hi and math.isfinite(hi)) or math.log10(hi / lo) <= 1.5:
+        return  # within a decade or so the minor ticks are labelled: keep them
+    ax.set_ylim(lo, hi)
+    axis = ax.yaxis
+    minor = np.asarray(axis.get_minor_locator().tick_values(lo, hi), dtype=float)
+    major = np.asarray(axis.get_major_locator().tick_values(lo, hi), dtype=float)
+    minor = minor[(minor >= lo) & (minor <= hi)]
+    if major.size:
+        # As matplotlib does: no minor tick where a major one is.
+        tol = 1e-5 * math.log10(hi / lo)
+        near = np.abs(np.log10(minor)[:, None] - np.log10(major)[None, :]).min(axis=1)
+        minor = minor[near > tol]
+    axis.set_minor_locator(NullLocator())
+    if not minor.size:
+        return
+    rc = matplotlib.rcParams
+    ax.add_line(Line2D(np.zeros(minor.size), minor, linestyle="none", marker=TICKLEFT,
+                       markersize=rc["ytick.minor.size"],
+                       markeredgewidth=rc["ytick.minor.width"], color=rc["ytick.color"],
+                       transform=blended_transform_factory(ax.transAxes, ax.transData),
+                       clip_on=False, zorder=2.01))
 
 
 def axis_label(name: str, width: int = 18) -> str:

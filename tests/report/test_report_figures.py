@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from report_fixtures import make_result
+from tests.report.report_fixtures import make_result
 from mpdopt_cli.report import plot_folders, read_results, write_results
 from mpdopt_cli.report.figures import AXIS_HEIGHT_IN, DPI, HEAD_IN, WIDTH_IN
 from mpdopt_cli.errors import ProblemError
@@ -111,3 +111,20 @@ def test_no_pyplot_and_no_open_figures(tmp_path):
     import matplotlib.pyplot as plt
     write_results(make_result(smoothing=True), tmp_path / "again")
     assert plt.get_fignums() == []
+
+
+@pytest.mark.parametrize("history", [
+    [5e4, 3e3, 80.0, 2.0, 0.07, 0.0123],  # six decades: the minor ticks are marks only
+    [2.0, 1.5, 1.2],  # within a decade: matplotlib's labelled minor ticks
+])
+def test_the_cost_figure_is_the_picture_matplotlibs_own_ticks_give(tmp_path, monkeypatch,
+                                                                   history):
+    from mpdopt_cli.report import figures
+
+    res = make_result(cost_history=history, cost=history[-1])
+    figures.draw_cost([(None, res)], tmp_path / "marks.png")
+    monkeypatch.setattr(figures, "_minor_marks", lambda ax: None)
+    figures.draw_cost([(None, res)], tmp_path / "ticks.png")
+    with Image.open(tmp_path / "marks.png") as a, Image.open(tmp_path / "ticks.png") as b:
+        assert a.size == b.size
+        assert a.tobytes() == b.tobytes()
