@@ -1,10 +1,8 @@
 import os
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
 # No detached compiles after solves on the tape: the test processes use the cores.
 os.environ.setdefault("MPDOPT_BACKGROUND_COMPILE", "0")
 # Keep generated code of the test runs out of the user's cache folder.

@@ -10,7 +10,7 @@ of the adjoint is right.
 import numpy as np
 import pytest
 
-from helpers import complex_step_gradient, prepared, problem_dict, random_w
+from tests.helpers import complex_step_gradient, prepared, problem_dict, random_w
 
 CASES = [
     dict(phases=1),

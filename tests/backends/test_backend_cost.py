@@ -4,7 +4,7 @@ is never a finite J."""
 import numpy as np
 import pytest
 
-from helpers import prepared
+from tests.helpers import prepared
 
 # Phase 1 blows up (x' = x², x(0) = 2: at t = 0.5); phase 2 holds x (x' = 0)
 # and J is ½ ∫ u² only, finite whatever x does: only the states tell.

@@ -10,7 +10,7 @@ from contextlib import AbstractContextManager
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict
+from tests.helpers import prepared, problem_dict
 from mpdopt_cli.backends import (BACKENDS, Backend, Layout, NumpyBackend, backend_class, lockstep,
                                  make_backend)
 from mpdopt_cli.backends.lockstep import LockstepBackend

@@ -11,7 +11,7 @@ import copy
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict
+from tests.helpers import prepared, problem_dict
 from mpdopt_cli.backends.decision import DecisionVector
 from mpdopt_cli.backends.projection import HorizonProjection
 from mpdopt_cli.errors import ProblemError

@@ -11,7 +11,7 @@ import threading
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict, random_w
+from tests.helpers import prepared, problem_dict, random_w
 from mpdopt_cli import solve, solve_many
 from mpdopt_cli.backends import lockstep, make_backend
 from mpdopt_cli.backends.numpy_backend import row

@@ -11,7 +11,7 @@ give the same J and gradient.
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict, random_w
+from tests.helpers import prepared, problem_dict, random_w
 from mpdopt_cli.backends import numpy_backend
 from mpdopt_cli.backends.base import NodeTerms
 

@@ -13,7 +13,7 @@ import copy
 import numpy as np
 import pytest
 
-from helpers import prepared, random_w
+from tests.helpers import prepared, random_w
 from mpdopt_cli.api import solve
 
 

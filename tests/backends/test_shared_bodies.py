@@ -11,8 +11,8 @@ import re
 import numpy as np
 import pytest
 
-from backends import reference_kernels
-from helpers import PENDULUM_PHASE, prepared, random_w
+from tests.backends import reference_kernels
+from tests.helpers import PENDULUM_PHASE, prepared, random_w
 from mpdopt_cli.backends import numba_backend, numba_stagewise
 from mpdopt_cli.optimize import ddp
 from mpdopt_cli.spec import problem_from_dict

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from helpers import prepared, problem_dict, random_w
+from tests.helpers import prepared, problem_dict, random_w
 from mpdopt_cli import api
 from mpdopt_cli.spec import problem_from_dict
 from mpdopt_cli.symbolic import tape as tp

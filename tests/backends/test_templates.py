@@ -20,7 +20,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from backends import reference_kernels
+from tests.backends import reference_kernels
 from mpdopt_cli.backends import numba_backend, numba_stagewise, riccati, stage_kernels
 from mpdopt_cli.backends.tableau import RK4, ButcherTableau, stage_select
 from mpdopt_cli.backends.templates import render

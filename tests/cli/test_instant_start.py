@@ -209,7 +209,7 @@ def test_check_command_exits_2_where_ddp_does_not_apply(tmp_path):
 def test_check_builds_the_layout_a_solve_builds(tmp_path, smoothing, bounded, controls, hard):
     import yaml
 
-    from helpers import problem_dict
+    from tests.helpers import problem_dict
     from mpdopt_cli.api import Prepared
     from mpdopt_cli.spec import problem_from_dict
 

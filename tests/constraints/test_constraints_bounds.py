@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from constraint_reference import DiscreteDoubleIntegrator
+from tests.constraints.constraint_reference import DiscreteDoubleIntegrator
 from mpdopt_cli import api
 from mpdopt_cli.spec import problem_from_dict
 

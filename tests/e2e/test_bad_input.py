@@ -2,7 +2,7 @@
 
 import pytest
 
-from test_examples import run_mpdopt
+from tests.e2e.test_examples import run_mpdopt
 
 GOOD = '''
 name = "bad"

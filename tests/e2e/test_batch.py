@@ -17,7 +17,7 @@ import pytest
 from mpdopt_cli import load_problem, solve
 from mpdopt_cli.commands.batch import parse_sweeps, plan_runs, safe_name, split_values
 from mpdopt_cli.errors import ProblemError
-from test_examples import run_mpdopt
+from tests.e2e.test_examples import run_mpdopt
 
 LQ = '''
 name = "lq"

@@ -17,8 +17,8 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from mpdopt_cli.commands.batch import plan_runs
-from test_batch import LQ
-from test_examples import run_mpdopt
+from tests.e2e.test_batch import LQ
+from tests.e2e.test_examples import run_mpdopt
 
 SLOW = (LQ.replace("steps = 20", "steps = 50000")
         .replace('method = "lbfgs"', 'method = "sd"')

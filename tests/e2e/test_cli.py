@@ -7,7 +7,7 @@ import time
 
 from PIL import Image
 
-from test_examples import MPDOPT, ROOT, read_csv, run_mpdopt
+from tests.e2e.test_examples import MPDOPT, ROOT, read_csv, run_mpdopt
 
 LQ = ROOT / "problems" / "lq-double-integrator.toml"
 PENDULUM = ROOT / "problems" / "pendulum-swingup.toml"

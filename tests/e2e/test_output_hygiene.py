@@ -18,8 +18,8 @@ from mpdopt_cli.report import animation
 from mpdopt_cli.report.animation import frame_times, render_animation
 from mpdopt_cli.report.figures import draw_figures
 from mpdopt_cli.result import PhaseResult
-from report.report_fixtures import ANIMATION, make_result
-from test_examples import run_mpdopt
+from tests.report.report_fixtures import ANIMATION, make_result
+from tests.e2e.test_examples import run_mpdopt
 
 LQ = '''
 name = "lq"

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mpdopt_cli.cli import app
-from mpc_problems import MPDOPT, lq_text, read_csv, run_mpdopt, write
+from tests.mpc.mpc_problems import MPDOPT, lq_text, read_csv, run_mpdopt, write
 
 GOOD = '[mpc]\nsample_time = 0.4\nmax_iter = 5\n[mpc.plant]\nprocess_noise = { v = 0.02 }\n'
 

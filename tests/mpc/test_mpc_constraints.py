@@ -15,7 +15,7 @@ from mpdopt_cli.cli import app
 from mpdopt_cli.mpc import controller as controller_module
 from mpdopt_cli.mpc import run_mpc
 from mpdopt_cli.spec import load_problem
-from mpc_problems import read_csv, write
+from tests.mpc.mpc_problems import read_csv, write
 
 V_MAX = 0.6
 

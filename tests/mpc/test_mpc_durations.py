@@ -32,7 +32,7 @@ from mpdopt_cli import api
 from mpdopt_cli.cli import app
 from mpdopt_cli.mpc import run_mpc
 from mpdopt_cli.spec import load_problem
-from mpc_problems import read_csv, write
+from tests.mpc.mpc_problems import read_csv, write
 
 Q, B, T2 = 10.0, 2.0, 0.2
 

@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 
 from mpdopt_cli.cli import app
 from mpdopt_cli.mpc import run_mpc
-from test_mpc_guards import G, _problem, loop_text
-from mpc_problems import write
+from tests.mpc.test_mpc_guards import G, _problem, loop_text
+from tests.mpc.mpc_problems import write
 
 RECEDING = 'max_iter = 30\nmode = "receding"\nduration = 1.0\n'
 

@@ -177,7 +177,7 @@ def test_closed_loop_through_a_bounce_beats_the_replay_under_a_mismatched_e(tmp_
     import json
 
     from mpdopt_cli.mpc import run_mpc, write_mpc_results
-    from mpc_problems import read_csv
+    from tests.mpc.mpc_problems import read_csv
 
     # the plant bounces with e = 0.7, the model plans with 0.8: the replay of
     # the first plan lands about 0.2 m short; re-planning after the bounce

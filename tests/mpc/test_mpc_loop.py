@@ -14,7 +14,7 @@ from mpdopt_cli.mpc import run_mpc, write_mpc_results
 from mpdopt_cli.mpc import controller as controller_module
 from mpdopt_cli.mpc.plant import Plant
 from mpdopt_cli.spec import load_problem
-from mpc_problems import lq_text, read_csv, write
+from tests.mpc.mpc_problems import lq_text, read_csv, write
 
 RK4_PLANT = '[mpc]\nsample_time = 0.4\n[mpc.plant]\nintegrator = "rk4"\n'
 

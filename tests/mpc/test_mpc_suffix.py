@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 from mpdopt_cli.cli import app
 from mpdopt_cli.mpc import run_mpc
-from mpc_problems import lq_text, write
-from test_mpc_guards import _problem, loop_text
+from tests.mpc.mpc_problems import lq_text, write
+from tests.mpc.test_mpc_guards import _problem, loop_text
 
 CEILING = 0.9  # the file's y(0) = 1 m is above it; the rebound (about 0.64 m) below
 

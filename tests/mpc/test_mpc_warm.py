@@ -12,7 +12,7 @@ from mpdopt_cli.mpc import run_mpc
 from mpdopt_cli.mpc import controller as controller_module
 from mpdopt_cli.mpc.controller import Controller, _split, restart
 from mpdopt_cli.spec import load_problem
-from mpc_problems import lq_text, write
+from tests.mpc.mpc_problems import lq_text, write
 
 # A heavier plant and a push: the measured state leaves the plan at once.
 MISMATCH = ('[mpc]\nsample_time = 0.4\nmax_iter = 10\n[mpc.plant]\nintegrator = "rk4"\n'

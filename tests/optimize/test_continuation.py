@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict, random_w
+from tests.helpers import prepared, problem_dict, random_w
 from mpdopt_cli import solve
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.spec import problem_from_dict

@@ -11,8 +11,8 @@ kernels are compiled.
 import numpy as np
 import pytest
 
-from backends.reference_kernels import reference_module
-from helpers import complex_step_gradient, prepared, problem_dict, random_w
+from tests.backends.reference_kernels import reference_module
+from tests.helpers import complex_step_gradient, prepared, problem_dict, random_w
 from mpdopt_cli import prepare, solve
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.optimize import ddp
@@ -152,7 +152,7 @@ def test_linear_quadratic_problem_in_one_newton_step():
     """J is quadratic in U: one exact Newton step lands on the optimum, so by
     default the method runs no penalty-continuation stages there; stages the
     file asks for are run (one step each, to the same optimum)."""
-    from optima.test_lq_optimum import _affine_rk4, _problem
+    from tests.optima.test_lq_optimum import _affine_rk4, _problem
 
     H, g, c = _affine_rk4()
     u_star = np.linalg.solve(H, -g)

@@ -8,24 +8,19 @@ Hessian of the augmented J (complex-step Hessian-vector products of the
 sweep), so the Newton step with constraints is a Newton step.
 """
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "constraints"))
+from tests.constraints.constraint_reference import DiscreteDoubleIntegrator
+from tests.constraints.test_constraints_bounds import bryson_denham
+from tests.constraints.test_constraints_lq import QX, double_integrator
+from tests.constraints.test_constraints_lq import N as N_LQ
+from tests.constraints.test_constraints_lq import T as T_LQ
 
-from constraint_reference import DiscreteDoubleIntegrator  # noqa: E402
-from test_constraints_bounds import bryson_denham  # noqa: E402
-from test_constraints_lq import QX, double_integrator  # noqa: E402
-from test_constraints_lq import N as N_LQ  # noqa: E402
-from test_constraints_lq import T as T_LQ  # noqa: E402
-
-from backends.reference_kernels import reference_module  # noqa: E402
-from mpdopt_cli import api  # noqa: E402
-from mpdopt_cli.optimize import ddp  # noqa: E402
-from mpdopt_cli.spec import problem_from_dict  # noqa: E402
+from tests.backends.reference_kernels import reference_module
+from mpdopt_cli import api
+from mpdopt_cli.optimize import ddp
+from mpdopt_cli.spec import problem_from_dict
 
 
 def _tight(problem: dict) -> dict:

@@ -11,7 +11,7 @@ solves, the second restarted from the perturbed start state.
 import numpy as np
 import pytest
 
-from helpers import prepared
+from tests.helpers import prepared
 from mpdopt_cli.api import solve
 
 

@@ -24,8 +24,8 @@ import copy
 import numpy as np
 import pytest
 
-from test_ddp_constraints import _nonlinear
-from test_ddp_resets import PROBLEM, dense_hessian, newton_pair, nominal
+from tests.optimize.test_ddp_constraints import _nonlinear
+from tests.optimize.test_ddp_resets import PROBLEM, dense_hessian, newton_pair, nominal
 
 from mpdopt_cli import api, solve
 from mpdopt_cli.optimize import ddp

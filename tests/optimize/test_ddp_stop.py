@@ -13,7 +13,7 @@ import re
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict
+from tests.helpers import prepared, problem_dict
 from mpdopt_cli import solve
 from mpdopt_cli.optimize import minimize
 

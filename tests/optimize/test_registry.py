@@ -12,7 +12,7 @@ backend, so nothing is compiled per model.
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict
+from tests.helpers import prepared, problem_dict
 from mpdopt_cli import choices, solve
 from mpdopt_cli.api import decision_bounds
 from mpdopt_cli.backends.riccati import shifted_newton_step

@@ -9,7 +9,7 @@ limit written from the outcome table, not patched.
 import numpy as np
 import pytest
 
-from helpers import prepared, problem_dict
+from tests.helpers import prepared, problem_dict
 from mpdopt_cli import api
 from mpdopt_cli.optimize import minimize
 from mpdopt_cli.optimize.base import OUTCOMES, outcome

@@ -1,3 +1,3 @@
 """Fixtures of the reporters' tests."""
 
-from report_fixtures import parser  # noqa: F401  (a fixture, found by name)
+from tests.report.report_fixtures import parser  # noqa: F401  (a fixture, found by name)

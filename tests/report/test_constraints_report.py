@@ -19,7 +19,7 @@ import pytest
 from PIL import Image
 from rich.console import Console
 
-from report_fixtures import make_result
+from tests.report.report_fixtures import make_result
 from mpdopt_cli.console import summary_table
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.report import plot_folders, read_results, write_results

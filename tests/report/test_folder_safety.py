@@ -25,7 +25,7 @@ from mpdopt_cli.report import folder as folder_module
 from mpdopt_cli.report import read_results, write_results
 from mpdopt_cli.report.folder import check_results_folder
 from mpdopt_cli.spec import load_problem
-from report_fixtures import make_result
+from tests.report.report_fixtures import make_result
 
 # A problem small enough that a solve costs nothing; the cost is what matters.
 PROBLEM = '''
@@ -220,8 +220,8 @@ def test_ctrl_c_while_writing_finishes_the_folder_then_interrupts(tmp_path, monk
 def test_sigterm_while_writing_leaves_a_whole_folder_and_no_temporary(tmp_path):
     script = textwrap.dedent(f"""
         import os, signal, sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from report_fixtures import make_result
+        sys.path.insert(0, {str(Path(__file__).resolve().parents[2])!r})
+        from tests.report.report_fixtures import make_result
         from mpdopt_cli.report import folder
         real = folder.write_trajectory
         def slow(*a, **k):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from report_fixtures import ANIMATION, make_result
+from tests.report.report_fixtures import ANIMATION, make_result
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.report import render_animation, write_results
 from mpdopt_cli.report.animation import _resample, frame_times, plan_animation

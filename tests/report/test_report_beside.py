@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from report_fixtures import ANIMATION, make_result
+from tests.report.report_fixtures import ANIMATION, make_result
 from mpdopt_cli.report import figures, folder as folder_module, write_results
 
 pytestmark = pytest.mark.skipif(not folder_module._can_fork(),

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from report_fixtures import make_result
+from tests.report.report_fixtures import make_result
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.report import read_results, write_results
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from report_fixtures import make_result
+from tests.report.report_fixtures import make_result
 from mpdopt_cli.report import figures
 
 LONG = "a_very_long_state_name_with_many_parts_" * 3

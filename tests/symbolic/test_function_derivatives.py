@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize as scipy_minimize
 
-from helpers import prepared
+from tests.helpers import prepared
 from mpdopt_cli import api
 from mpdopt_cli.symbolic.functions import FUNCTIONS
 
