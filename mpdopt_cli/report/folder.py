@@ -139,6 +139,11 @@ def _draw_beside(draw: Callable[[], list[str]]) -> Callable[[], list[str] | None
     """
     if not (_can_fork() and _spare_core()):
         return None
+    if threading.current_thread() is not threading.main_thread():
+        # a write from a batch's worker thread (the lock-step batch): other
+        # threads are solving, and a lock one of them holds at the fork would
+        # stay held in the copy; draw here
+        return None
     from matplotlib.backends.backend_agg import RendererAgg
     from matplotlib.figure import Figure
 

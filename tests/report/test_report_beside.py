@@ -132,3 +132,23 @@ def test_a_process_that_ignores_its_children_still_gets_their_figures(tmp_path, 
     finally:
         signal.signal(signal.SIGCHLD, before)
     assert {"states.png", "controls.png", "cost.png", "animation.gif"} <= set(_listing(out))
+
+
+def test_no_second_process_from_a_worker_thread(tmp_path, monkeypatch):
+    """A write from a batch's worker thread draws everything itself: no fork
+    while other threads solve (a lock held at the fork stays held in a copy)."""
+    import threading
+
+    forks = []
+    monkeypatch.setattr(os, "fork", lambda: forks.append(1) or (_ for _ in ()).throw(OSError))
+    done = []
+
+    def write():
+        write_results(_result(), tmp_path / "out")
+        done.append(sorted(p.name for p in (tmp_path / "out").iterdir()))
+
+    worker = threading.Thread(target=write)
+    worker.start()
+    worker.join()
+    assert not forks
+    assert done and {"states.png", "controls.png", "cost.png", "summary.json"} <= set(done[0])
