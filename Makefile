@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/mpc.py
 	$(BIN)/python bench/tape.py
 	$(BIN)/python bench/compile_time.py
+	$(BIN)/python bench/write.py
 	$(BIN)/python bench/robustness.py --variants 20
 
 schema: $(STAMP)

@@ -73,13 +73,13 @@ def stage_data_source(model, name: str = "stage_data_real", phase_kernel: str = 
     P = len(model.phases)
     resets = reset_phases(model)
     # with resets, the steps that end a phase before one keep their own
-    # tangents in Apre, Bpre (P, na, na) and (P, na, m), row i for phase i
+    # tangents in Apre, Bpre (P, n_aug, n_aug) and (P, n_aug, m), row i for phase i
     pre = ", Apre, Bpre" if resets else ""
     data = []
     # seed (nodes, n): ∂/∂x of node terms of J at every node (rows as X),
     # entering the adjoint; the unseeded form passes zeros
     data += ['@njit(cache=True, error_model="numpy")',
-             f"def {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, seed{pre}):",
+             f"def {name}_seeded(X, U, p, T, offs, A, B, H, gu, g_aug, ts, seed{pre}):",
              "    lam = np.zeros(X.shape[1])"]
     if resets:
         data += ["    n = X.shape[1]", "    R = np.empty(n)", "    Rx = np.empty((n, n))",
@@ -89,11 +89,11 @@ def stage_data_source(model, name: str = "stage_data_real", phase_kernel: str = 
         # compile the shared kernel once per index
         data += [f"    a, b = offs[{i}], offs[{i + 1}]",
                  f"    {phase_kernel}_{i}(X[a + {i}:b + {i + 1}], U[a:b], p, T, ts, lam, "
-                 f"A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], np.int64({i}), "
+                 f"A[a:b], B[a:b], H[a:b], gu[a:b], g_aug[a:b], np.int64({i}), "
                  f"seed[a + {i}:b + {i + 1}])"]
         if i + 1 in resets:  # phase i's last step maps through phase i+1's reset
             data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i + 1)),
-                     f"    reset_compose_{i + 1}(X[b + {i}], U[b], p, tsw, b - 1, A, B, H, gx, "
+                     f"    reset_compose_{i + 1}(X[b + {i}], U[b], p, tsw, b - 1, A, B, H, g_aug, "
                      f"Rx, Rt, lamp, Apre[{i}], Bpre[{i}])"]
         if i in resets:
             data += [f"    tsw = ts" + "".join(f" + T[{j}]" for j in range(i)),
@@ -102,15 +102,15 @@ def stage_data_source(model, name: str = "stage_data_real", phase_kernel: str = 
     data += ["    return lam", "", ""]
     if resets:
         data += ['@njit(cache=True, error_model="numpy")',
-                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts, Apre, Bpre):",
-                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
+                 f"def {name}(X, U, p, T, offs, A, B, H, gu, g_aug, ts, Apre, Bpre):",
+                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, g_aug, ts, "
                  "np.zeros(X.shape), Apre, Bpre)", "", ""]
     else:
         data += ['@njit(cache=True, error_model="numpy")',
                  # ts, the absolute start time, last and optional: callers
                  # that predate it keep their signature
-                 f"def {name}(X, U, p, T, offs, A, B, H, gu, gx, ts=0.0):",
-                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, gx, ts, "
+                 f"def {name}(X, U, p, T, offs, A, B, H, gu, g_aug, ts=0.0):",
+                 f"    return {name}_seeded(X, U, p, T, offs, A, B, H, gu, g_aug, ts, "
                  "np.zeros(X.shape))", "", ""]
     return "\n".join(data)
 
@@ -172,10 +172,10 @@ def reset_phases(model) -> list[int]:
     return [i for i in range(1, len(model.phases)) if model.phases[i].reset is not None]
 
 
-def module_source(model, sweep_module: str, nth: int = 0) -> str:
+def module_source(model, sweep_module: str, n_dur: int = 0) -> str:
     """The generated module; ``sweep_module`` is the name of the sweep's module.
 
-    ``nth`` (0, or P with the durations as states of the recursion) is a
+    ``n_dur`` (0, or P with the durations as states of the recursion) is a
     literal of the stage kernels, like n and m: one module per value.
     """
     P = len(model.phases)
@@ -198,20 +198,20 @@ def module_source(model, sweep_module: str, nth: int = 0) -> str:
     # Hessians share the body's active blocks, so its congruences serve them)
     bodies = phase_bodies(model)
     own = sorted(set(bodies))
-    congruences = "".join(congruence_source(name, len(active[name]), n + nth + m)
+    congruences = "".join(congruence_source(name, len(active[name]), n + n_dur + m)
                           for j in own for name in (f"hess_{j}", f"point_hess_{j}"))
     congruences += body_aliases(["_congruence_hess", "_congruence_point_hess"], bodies)
-    phases = "".join(real_source(j, n, m, nth) for j in own)
+    phases = "".join(real_source(j, n, m, n_dur) for j in own)
     phases += "\n" + body_aliases(["stage_real"], bodies)
     # per reset (each its own R and curvature; a handful of lines each)
     for i in resets:
-        phases += congruence_source(f"reset_hess_{i}", len(active[f"reset_hess_{i}"]), n + nth + m)
-        phases += reset_source(i, n, m, nth)
+        phases += congruence_source(f"reset_hess_{i}", len(active[f"reset_hess_{i}"]), n + n_dur + m)
+        phases += reset_source(i, n, m, n_dur)
     return (header + "\n\n" + second + "\n" + congruences + phases + "\n\n"
             + _horizon_source(model))
 
 
-def load_module(model, sweep_module, nth: int = 0):
+def load_module(model, sweep_module, n_dur: int = 0):
     """Import (compile, or load from numba's cache) the stagewise module.
 
     Parameters
@@ -220,7 +220,7 @@ def load_module(model, sweep_module, nth: int = 0):
     sweep_module : module
         The sweep's generated module (:func:`.numba_backend.load_module`).
     """
-    source = module_source(model, sweep_module.__name__, nth)
+    source = module_source(model, sweep_module.__name__, n_dur)
     return import_source(f"mpdopt_ddp_{source_hash(source)}", source)[0]
 
 
@@ -241,7 +241,7 @@ class Stagewise:
     def __init__(self, model, sweep_module, durations: bool = False, *, x0=None,
                  t0: float = 0.0, steps=None) -> None:
         self.model = model
-        self.nth = len(model.phases) if durations else 0
+        self.n_dur = len(model.phases) if durations else 0
         self.time_weight = float(model.symbolic.time_weight)
         self._load(sweep_module)
         self._start(x0, t0, steps)
@@ -249,8 +249,8 @@ class Stagewise:
 
     def _load(self, sweep_module) -> None:
         """The kernels: the model's generated module and the Riccati recursion of its size."""
-        self.module = load_module(self.model, sweep_module, self.nth)
-        self._riccati = sized_riccati(self.model.n + self.nth, self.model.m)
+        self.module = load_module(self.model, sweep_module, self.n_dur)
+        self._riccati = sized_riccati(self.model.n + self.n_dur, self.model.m)
 
     def _start(self, x0, t0, steps) -> None:
         """Set the start state, start time and step counts; size the buffers."""
@@ -258,24 +258,24 @@ class Stagewise:
         steps = [ph.steps for ph in model.phases] if steps is None else list(steps)
         self.offs = np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
         K, P, n, m = int(self.offs[-1]), len(steps), model.n, model.m
-        na = n + self.nth
-        self.A = np.zeros((K, na, na))
-        self.A[:, n:, n:] = np.eye(self.nth)  # dT/dt = 0
-        self.B = np.zeros((K, na, m))
-        self.H = np.zeros((K, na + m, na + m))
+        n_aug = n + self.n_dur
+        self.A = np.zeros((K, n_aug, n_aug))
+        self.A[:, n:, n:] = np.eye(self.n_dur)  # dT/dt = 0
+        self.B = np.zeros((K, n_aug, m))
+        self.H = np.zeros((K, n_aug + m, n_aug + m))
         self.gu = np.zeros((K, m))
-        self.gx = np.zeros((K, na))  # the stage terms ∂H_k/∂T (0 on x)
+        self.g_aug = np.zeros((K, n_aug))  # the stage terms ∂H_k/∂T (0 on x)
         self.kff = np.zeros((K, m))
-        self.Kfb = np.zeros((K, m, na))
-        self.S0 = np.zeros((na, na))
-        self.s0 = np.zeros(na)
+        self.Kfb = np.zeros((K, m, n_aug))
+        self.S0 = np.zeros((n_aug, n_aug))
+        self.s0 = np.zeros(n_aug)
         self.res = np.zeros(residual_offsets(model)[-1])
         #: Per phase, its last step's tangents before the next phase's reset
         #: (A and B hold them composed with R_x); None without resets.
         self.Apre = self.Bpre = None
         if reset_phases(model):
-            self.Apre = np.zeros((P, na, na))
-            self.Bpre = np.zeros((P, na, m))
+            self.Apre = np.zeros((P, n_aug, n_aug))
+            self.Bpre = np.zeros((P, n_aug, m))
         self.nodes = K + P
         self.x0 = np.ascontiguousarray(model.x0 if x0 is None else x0, dtype=float)
         #: Absolute start time of the horizon, seconds.
@@ -326,7 +326,7 @@ class Stagewise:
         Returns
         -------
         ndarray, shape (K, m)
-            dJ/dU.  ``gx[:, n:].sum(0)`` is then dJ/dT less the time weight.
+            dJ/dU.  ``g_aug[:, n:].sum(0)`` is then dJ/dT less the time weight.
         """
         pre = () if self.Apre is None else (self.Apre, self.Bpre)
         # the seeded kernel with zeros where no seed is given: what
@@ -334,7 +334,7 @@ class Stagewise:
         seed = (np.zeros((self.nodes, self.model.n)) if seed is None
                 else np.ascontiguousarray(seed, float))
         self.module.stage_data_real_seeded(X, U, p, T, self.offs, self.A, self.B, self.H,
-                                           self.gu, self.gx, self.t0, seed, *pre)
+                                           self.gu, self.g_aug, self.t0, seed, *pre)
         return self.gu
 
     def last_step(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -355,7 +355,7 @@ class Stagewise:
         Also leaves the model's value at the start, ½ δξᵀ S0 δξ + s0ᵀ δξ over
         the augmented start state ξ = (x, T), in ``S0`` and ``s0``.
         """
-        return self._riccati(self.A, self.B, self.H, self.gu, self.gx, float(delta), U, lo, hi,
+        return self._riccati(self.A, self.B, self.H, self.gu, self.g_aug, float(delta), U, lo, hi,
                        self.kff, self.Kfb, self.S0, self.s0)
 
     def rollout(self, U, X, alpha, T, p, lo, hi, U_new, X_new, dT=None) -> float:

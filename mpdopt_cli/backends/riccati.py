@@ -24,7 +24,7 @@ from .templates import render
 
 
 @njit(cache=True, error_model="numpy")
-def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
+def riccati(A, B, H, gu, g_aug, delta, U, lo, hi, kff, Kfb, S0, s0):
     """Gains of the Newton step, written into ``kff`` and ``Kfb``.
 
     Parameters
@@ -37,7 +37,7 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
         ∇²H_k with respect to (x_k, u_k).
     gu : ndarray, shape (K, m)
         dJ/du_k.
-    gx : ndarray, shape (K, n)
+    g_aug : ndarray, shape (K, n)
         The stage's linear term on the state (0 on the model's states, whose
         gradient the costate carries; ∂H_k/∂T on duration states).
     delta : float
@@ -94,7 +94,7 @@ def riccati(A, B, H, gu, gx, delta, U, lo, hi, kff, Kfb, S0, s0):
                     acc += S[a, c] * B[k, c, b]
                 SB[a, b] = acc
         for a in range(n):
-            acc = gx[k, a]
+            acc = g_aug[k, a]
             for c in range(n):
                 acc += A[k, c, a] * s[c]
             qx[a] = acc

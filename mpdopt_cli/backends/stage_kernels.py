@@ -10,7 +10,7 @@ horizon (its start time, its duration's row), is a run-time argument, and
 beside the sweep module's phase functions (``forward_i``, ``backward_ws_i``,
 ``jac_i``, ``point_grad_i``) and the symbolic second derivatives
 (``hess_i``, ``point_hess_i`` on their active blocks ``ACT_HESS_i``,
-``ACT_POINT_HESS_i``).  The sizes n, m and nth (and a congruence's na, nv)
+``ACT_POINT_HESS_i``).  The sizes n, m and n_dur (and a congruence's n_aug, nv)
 become literals of the rendered source, RK4's coefficients come from
 :data:`.tableau.RK4` (:meth:`~.tableau.ButcherTableau.fragments`).
 
@@ -42,26 +42,26 @@ def _stage_fragments(tableau: ButcherTableau) -> dict:
                 KCSUM=tableau.weighted_sum("Kc[0, {s}, j]", {3: "\n" + " " * 26}))
 
 
-def real_source(i: int, n: int, m: int, nth: int, tableau: ButcherTableau = RK4) -> str:
+def real_source(i: int, n: int, m: int, n_dur: int, tableau: ButcherTableau = RK4) -> str:
     """``REAL`` rendered for body ``i``."""
-    return render(REAL, {"n": n, "m": m, "nth": nth}, I=i, **_stage_fragments(tableau))
+    return render(REAL, {"n": n, "m": m, "n_dur": n_dur}, I=i, **_stage_fragments(tableau))
 
 
-def congruence_source(name: str, na: int, nv: int) -> str:
-    """``CONGRUENCE`` rendered for the Hessian function ``name`` (active block na, nv variables)."""
-    return render(CONGRUENCE, {"na": na, "nv": nv}, NAME=name, UPPER=name.upper())
+def congruence_source(name: str, n_aug: int, nv: int) -> str:
+    """``CONGRUENCE`` rendered for the Hessian function ``name`` (active block n_aug, nv variables)."""
+    return render(CONGRUENCE, {"n_aug": n_aug, "nv": nv}, NAME=name, UPPER=name.upper())
 
 
-def reset_source(i: int, n: int, m: int, nth: int) -> str:
+def reset_source(i: int, n: int, m: int, n_dur: int) -> str:
     """``RESET`` rendered for the reset that starts phase ``i`` (> 0)."""
-    return render(RESET, {"n": n, "m": m, "nth": nth}, I=i, IP=i - 1)
+    return render(RESET, {"n": n, "m": m, "n_dur": n_dur}, I=i, IP=i - 1)
 
 
 REAL = """
 @njit(cache=True, error_model="numpy", inner=True)
-def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
+def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, g_aug, ip, seed):
     # The stage data of phase ip in real arithmetic, from the symbolic second derivatives.
-    # Variables v = (x, T, u) (T only when nth = P), node inputs q = (z, u, t).
+    # Variables v = (x, T, u) (T only when n_dur = P), node inputs q = (z, u, t).
     # Per step: the RK4 stages forward with their Jacobians, carried as
     # tangents D_s = dq_s/dv; the step's adjoint back (backward___I__'s
     # arithmetic on the stored Jacobians), which gives k̄_s, L̄_s (adjoints of
@@ -74,9 +74,9 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     N = U.shape[0]
     n = X.shape[1]
     m = U.shape[1]
-    nth = A.shape[1] - n  # a literal of the module: its branches fold
-    na = n + nth
-    nv = na + m
+    n_dur = A.shape[1] - n  # a literal of the module: its branches fold
+    n_aug = n + n_dur
+    nv = n_aug + m
     nq = n + m + 1
     npar = p.shape[0]
     t0 = ts
@@ -105,10 +105,10 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     Ds = np.zeros((__STAGES__, nq, nv))
     DF = np.zeros((nq, nv))
     for r in range(m):
-        DF[n + r, na + r] = 1.0
+        DF[n + r, n_aug + r] = 1.0
         for s in range(__STAGES__):
-            Ds[s, n + r, na + r] = 1.0
-    if nth > 0:  # the end time t0 + T_i
+            Ds[s, n + r, n_aug + r] = 1.0
+    if n_dur > 0:  # the end time t0 + T_i
         for j in range(ip + 1):
             DF[n + m, n + j] = 1.0
     tv = np.empty(nv)
@@ -132,9 +132,9 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                     D[j, b] = 1.0 if b == j else 0.0
                     if s > 0:
                         D[j, b] += c * h * dK[s - 1, j, b]
-                if s > 0 and nth > 0:
+                if s > 0 and n_dur > 0:
                     D[j, n + ip] += c * Kc[0, s - 1, j] / N
-            if nth > 0:  # t_s = t0 + (k + c) h
+            if n_dur > 0:  # t_s = t0 + (k + c) h
                 for j in range(ip):
                     D[n + m, n + j] = 1.0
                 D[n + m, n + ip] = (k + c) / N
@@ -144,21 +144,21 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                     acc = ft[s, j] * D[n + m, b]
                     for r in range(n):
                         acc += fx[s, j, r] * D[r, b]
-                    if b >= na:
-                        acc += fu[s, j, b - na]
+                    if b >= n_aug:
+                        acc += fu[s, j, b - n_aug]
                     dK[s, j, b] = acc
         # dF = [I 0 0] + h/6 Σ w_s dk_s + (1/6) Σ w_s k_s dh: the step's A and B
         for j in range(n):
             for b in range(nv):
                 v = (1.0 if b == j else 0.0) + h / __DEN__ * (
                     __DKSUM__)
-                if nth > 0 and b == n + ip:
+                if n_dur > 0 and b == n + ip:
                     v += (__KCSUM__) / (__DEN__ * N)
                 DF[j, b] = v
-                if b < na:
+                if b < n_aug:
                     A[k, j, b] = v
                 else:
-                    B[k, j, b - na] = v
+                    B[k, j, b - n_aug] = v
         for j in range(n):
             lamc[j] = lam[j] + seed[k + 1, j]
         for r in range(m):
@@ -208,7 +208,7 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                     kbar[s - 1, j] += a * h * Xb[s, j]
                     hbar += a * Kc[0, s - 1, j] * Xb[s, j]
         # ∂H_k/∂T_j through h (j = i), the step's start (j < i) and the end time
-        for j in range(nth):
+        for j in range(n_dur):
             g = 0.0
             if j == ip:
                 g += (hbar + k * sbar) / N
@@ -216,7 +216,7 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                 g += sbar
             if j <= ip:
                 g += eb
-            gx[k, n + j] = g
+            g_aug[k, n + j] = g
         for a in range(nv):
             for b in range(nv):
                 Hk[a, b] = 0.0
@@ -232,7 +232,7 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
         if k == N - 1 and ACT_POINT_HESS___I__.shape[0] > 0:
             point_hess___I__(Xs[1], u, p, te, Hs)
             _congruence_point_hess___I__(Hs, DF, HD, Hk)
-        if nth > 0:
+        if n_dur > 0:
             # the products with h: tv = Σ_s>0 c_s z̄_sᵀdk_(s-1) + Σ_s w_s/6 (λ'ᵀdk_s + dL_s)
             for b in range(nv):
                 acc = 0.0
@@ -240,8 +240,8 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                     c = __C__
                     w = __W__
                     dl = Lt[s] * Ds[s, n + m, b]
-                    if b >= na:
-                        dl += Lu[s, b - na]
+                    if b >= n_aug:
+                        dl += Lu[s, b - n_aug]
                     for j in range(n):
                         dl += Lx[s, j] * Ds[s, j, b] + lamc[j] * dK[s, j, b]
                         if s > 0:
@@ -267,24 +267,24 @@ def stage_real___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
 CONGRUENCE = """
 @njit(cache=True, error_model="numpy", inner=True)
 def _congruence___NAME__(Hs, D, HD, out):
-    # The upper triangle of out (nv, nv) += D_aᵀ Hs D_a, where Hs (na, na) is
-    # __NAME__'s Hessian on its active block, act (na,) the block's rows of
+    # The upper triangle of out (nv, nv) += D_aᵀ Hs D_a, where Hs (n_aug, n_aug) is
+    # __NAME__'s Hessian on its active block, act (n_aug,) the block's rows of
     # D (nq, nv) and D_a = D[act]; zero entries skipped (tangents are sparse
-    # too).  HD (>= na, nv) is work space.  The block and the sizes are
+    # too).  HD (>= n_aug, nv) is work space.  The block and the sizes are
     # literals (the loops unroll).
     act = ACT___UPPER__
-    na = act.shape[0]
+    n_aug = act.shape[0]
     nv = D.shape[1]
-    for a in range(na):
+    for a in range(n_aug):
         for b in range(nv):
             HD[a, b] = 0.0
-        for r in range(na):
+        for r in range(n_aug):
             hv = Hs[a, r]
             if hv != 0.0:
                 row = act[r]
                 for b in range(nv):
                     HD[a, b] += hv * D[row, b]
-    for r in range(na):
+    for r in range(n_aug):
         row = act[r]
         for a in range(nv):
             dv = D[row, a]
@@ -315,7 +315,7 @@ def reset_adjoint___I__(xm, u, p, tsw, lam, R, Rx, Rt, lamp):
 
 
 @njit(cache=True, error_model="numpy", inner=True)
-def reset_compose___I__(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre):
+def reset_compose___I__(xm, u, p, tsw, k, A, B, H, g_aug, Rx, Rt, lamp, Apre, Bpre):
     # Step k ends phase __IP__: its map becomes x⁺ = R(F_k(x, T, u), t_s(T)).
     # A_k, B_k ← R_x [A_k B_k] (+ R_t on the duration columns of T_0..T___IP__,
     # which t_s = ts + Σ_(j<=__IP__) T_j moves); ∂H_k/∂T_j gains λ⁺ᵀR_t; ∇²H_k
@@ -324,18 +324,18 @@ def reset_compose___I__(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre)
     # terms at x⁻).
     n = xm.shape[0]
     m = u.shape[0]
-    nth = A.shape[1] - n
-    na = n + nth
-    nv = na + m
+    n_dur = A.shape[1] - n
+    n_aug = n + n_dur
+    nv = n_aug + m
     nq = n + m + 1
     npar = p.shape[0]
-    for j in range(na):
-        for b in range(na):
+    for j in range(n_aug):
+        for b in range(n_aug):
             Apre[j, b] = A[k, j, b]
         for b in range(m):
             Bpre[j, b] = B[k, j, b]
     for j in range(n):
-        for b in range(na):
+        for b in range(n_aug):
             acc = 0.0
             for r in range(n):
                 acc += Rx[j, r] * Apre[r, b]
@@ -345,14 +345,14 @@ def reset_compose___I__(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre)
             for r in range(n):
                 acc += Rx[j, r] * Bpre[r, b]
             B[k, j, b] = acc
-    if nth > 0:
+    if n_dur > 0:
         g = 0.0
         for j in range(n):
             g += Rt[j] * lamp[j]
         for jt in range(__IP__ + 1):
             for j in range(n):
                 A[k, j, n + jt] += Rt[j]
-            gx[k, n + jt] += g
+            g_aug[k, n + jt] += g
     if ACT_RESET_HESS___I__.shape[0] > 0:
         pw = np.empty(npar + n)
         for j in range(npar):
@@ -363,13 +363,13 @@ def reset_compose___I__(xm, u, p, tsw, k, A, B, H, gx, Rx, Rt, lamp, Apre, Bpre)
         reset_hess___I__(xm, u, pw, tsw, Hs)
         D = np.zeros((nq, nv))
         for j in range(n):
-            for b in range(na):
+            for b in range(n_aug):
                 D[j, b] = Apre[j, b]
             for b in range(m):
-                D[j, na + b] = Bpre[j, b]
+                D[j, n_aug + b] = Bpre[j, b]
         for r in range(m):
-            D[n + r, na + r] = 1.0
-        if nth > 0:
+            D[n + r, n_aug + r] = 1.0
+        if n_dur > 0:
             for jt in range(__IP__ + 1):
                 D[n + m, n + jt] = 1.0
         HD = np.empty((nq, nv))

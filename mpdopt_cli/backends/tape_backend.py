@@ -266,7 +266,7 @@ class TapeStagewise(Stagewise):
 
     def _start(self, x0, t0, steps) -> None:
         super()._start(x0, t0, steps)
-        n_aug = self.model.n + self.nth  # the state, and the durations when the recursion has them
+        n_aug = self.model.n + self.n_dur  # the state, and the durations when the recursion has them
         # the kernel's arrays before a reset, of its rank where no phase has one
         self._pre = ((self.Apre, self.Bpre) if self.Apre is not None
                      else (np.zeros((1, n_aug, n_aug)), np.zeros((1, n_aug, self.model.m))))
@@ -276,8 +276,8 @@ class TapeStagewise(Stagewise):
     def data(self, U, X, T, p, seed=None):
         seed = np.zeros(X.shape) if seed is None else np.ascontiguousarray(seed, float)
         tape_vm.stage_data(*self._args, *self._act, X, U, p, np.ascontiguousarray(T, float),
-                           self.offs, self.A, self.B, self.H, self.gu, self.gx, self.t0, seed,
-                           self.nth, *self._pre)
+                           self.offs, self.A, self.B, self.H, self.gu, self.g_aug, self.t0, seed,
+                           self.n_dur, *self._pre)
         return self.gu
 
     def rollout(self, U, X, alpha, T, p, lo, hi, U_new, X_new, dT=None) -> float:

@@ -324,7 +324,7 @@ def backward(code, table, consts, n_reg, has_reset, lay, U, p, T, ts, offs, tw, 
 # The stage kernels of the ddp method over a stagewise program
 # (symbolic.tape.stage_program): the templates of .stage_kernels and the
 # horizon loops of .numba_stagewise with every call of a generated function
-# replaced by its tape, and the sizes (n, m, nth) run-time values.  The
+# replaced by its tape, and the sizes (n, m, n_dur) run-time values.  The
 # arithmetic is theirs, operation for operation (no reassociation without
 # fastmath), so the stage data and the rollout are those of the specialised
 # kernels bit for bit (tests/backends/test_tape_ddp.py).
@@ -334,23 +334,23 @@ S_RHS, S_JAC, S_POINT, S_POINT_GRAD, S_HESS, S_POINT_HESS, S_RESET, S_RESET_HESS
 
 
 @njit(cache=True, error_model="numpy")
-def congruence(Hs, act, na, D, HD, out, nv):
+def congruence(Hs, act, n_aug, D, HD, out, nv):
     """The upper triangle of out (nv, nv) += D_aᵀ Hs D_a (``_congruence_*``'s arithmetic).
 
-    Hs: the Hessian on its active block, flat (na * na, row-major, as the
-    tape stores it); act: the block's rows of D (nq, nv); HD (>= na, nv)
+    Hs: the Hessian on its active block, flat (n_aug * n_aug, row-major, as the
+    tape stores it); act: the block's rows of D (nq, nv); HD (>= n_aug, nv)
     work space; zero entries skipped.
     """
-    for a in range(na):
+    for a in range(n_aug):
         for b in range(nv):
             HD[a, b] = 0.0
-        for r in range(na):
-            hv = Hs[a * na + r]
+        for r in range(n_aug):
+            hv = Hs[a * n_aug + r]
             if hv != 0.0:
                 row = act[r]
                 for b in range(nv):
                     HD[a, b] += hv * D[row, b]
-    for r in range(na):
+    for r in range(n_aug):
         row = act[r]
         for a in range(nv):
             dv = D[row, a]
@@ -360,8 +360,8 @@ def congruence(Hs, act, na, D, HD, out, nv):
 
 
 @njit(cache=True, error_model="numpy")
-def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A, B, H, gu, gx,
-               ip, seed, nth):
+def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A, B, H, gu, g_aug,
+               ip, seed, n_dur):
     """``stage_real_{i}`` of :data:`.stage_kernels.REAL` for phase ``ip`` on the tape.
 
     ``reg``: the registers, constants written; ``act``, ``nact``: the
@@ -370,8 +370,8 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
     N = U.shape[0]
     n = X.shape[1]
     m = U.shape[1]
-    na = n + nth
-    nv = na + m
+    n_aug = n + n_dur
+    nv = n_aug + m
     nq = n + m + 1
     npar = p.shape[0]
     t0 = ts
@@ -402,10 +402,10 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
     Ds = np.zeros((_STAGES, nq, nv))
     DF = np.zeros((nq, nv))
     for r in range(m):
-        DF[n + r, na + r] = 1.0
+        DF[n + r, n_aug + r] = 1.0
         for s in range(_STAGES):
-            Ds[s, n + r, na + r] = 1.0
-    if nth > 0:  # the end time t0 + T_i
+            Ds[s, n + r, n_aug + r] = 1.0
+    if n_dur > 0:  # the end time t0 + T_i
         for j in range(ip + 1):
             DF[n + m, n + j] = 1.0
     tv = np.empty(nv)
@@ -450,9 +450,9 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
                     D[j, b] = 1.0 if b == j else 0.0
                     if s > 0:
                         D[j, b] += c * h * dK[s - 1, j, b]
-                if s > 0 and nth > 0:
+                if s > 0 and n_dur > 0:
                     D[j, n + ip] += c * Kc[s - 1, j] / N
-            if nth > 0:  # t_s = t0 + (k + c) h
+            if n_dur > 0:  # t_s = t0 + (k + c) h
                 for j in range(ip):
                     D[n + m, n + j] = 1.0
                 D[n + m, n + ip] = (k + c) / N
@@ -478,8 +478,8 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
                     acc = ft[s, j] * D[n + m, b]
                     for r in range(n):
                         acc += fx[s, j, r] * D[r, b]
-                    if b >= na:
-                        acc += fu[s, j, b - na]
+                    if b >= n_aug:
+                        acc += fu[s, j, b - n_aug]
                     dK[s, j, b] = acc
         # dF = [I 0 0] + h/6 Σ w_s dk_s + (1/6) Σ w_s k_s dh: the step's A and B
         for j in range(n):
@@ -487,14 +487,14 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
                 v = (1.0 if b == j else 0.0) + h / _D * (
                     _W[0] * dK[0, j, b] + _W[1] * dK[1, j, b] + _W[2] * dK[2, j, b]
                     + _W[3] * dK[3, j, b])
-                if nth > 0 and b == n + ip:
+                if n_dur > 0 and b == n + ip:
                     v += (_W[0] * Kc[0, j] + _W[1] * Kc[1, j] + _W[2] * Kc[2, j]
                           + _W[3] * Kc[3, j]) / (_D * N)
                 DF[j, b] = v
-                if b < na:
+                if b < n_aug:
                     A[k, j, b] = v
                 else:
-                    B[k, j, b - na] = v
+                    B[k, j, b - n_aug] = v
         for j in range(n):
             lamc[j] = lam[j] + seed[k + 1, j]
         for r in range(m):
@@ -546,7 +546,7 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
                     kbar[s - 1, j] += a * h * Xb[s, j]
                     hbar += a * Kc[s - 1, j] * Xb[s, j]
         # ∂H_k/∂T_j through h (j = i), the step's start (j < i) and the end time
-        for j in range(nth):
+        for j in range(n_dur):
             g = 0.0
             if j == ip:
                 g += (hbar + k * sbar) / N
@@ -554,7 +554,7 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
                 g += sbar
             if j <= ip:
                 g += eb
-            gx[k, n + j] = g
+            g_aug[k, n + j] = g
         for a in range(nv):
             for b in range(nv):
                 Hk[a, b] = 0.0
@@ -572,7 +572,7 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
             run(code, table[ip, S_POINT_HESS, 0], table[ip, S_POINT_HESS, 1], consts, Xs[1], u,
                 p, te, reg, Hs[:na_p * na_p], 0.0, lay)
             congruence(Hs, act[ip, 1], na_p, DF, HD, Hk, nv)
-        if nth > 0:
+        if n_dur > 0:
             # the products with h: tv = Σ_s>0 c_s z̄_sᵀdk_(s-1) + Σ_s w_s/6 (λ'ᵀdk_s + dL_s)
             for b in range(nv):
                 acc = 0.0
@@ -580,8 +580,8 @@ def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A,
                     c = _C[s]
                     w = _W[s]
                     dl = Lt[s] * Ds[s, n + m, b]
-                    if b >= na:
-                        dl += Lu[s, b - na]
+                    if b >= n_aug:
+                        dl += Lu[s, b - n_aug]
                     for j in range(n):
                         dl += Lx[s, j] * Ds[s, j, b] + lamc[j] * dK[s, j, b]
                         if s > 0:
@@ -618,23 +618,23 @@ def _reset_out(code, table, consts, lay, reg, i, xm, u, p, tsw, ro, R, Rx, Rt):
 
 
 @njit(cache=True, error_model="numpy")
-def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k, A, B, H, gx,
-                  Rx, Rt, lamp, Apre, Bpre, nth):
+def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k, A, B, H, g_aug,
+                  Rx, Rt, lamp, Apre, Bpre, n_dur):
     """``reset_compose_{i}`` of :data:`.stage_kernels.RESET` on the tape (phase i's reset)."""
     n = Rx.shape[0]
     m = B.shape[2]
-    na = n + nth
-    nv = na + m
+    n_aug = n + n_dur
+    nv = n_aug + m
     nq = n + m + 1
     npar = p.shape[0]
     ip = i - 1
-    for j in range(na):
-        for b in range(na):
+    for j in range(n_aug):
+        for b in range(n_aug):
             Apre[j, b] = A[k, j, b]
         for b in range(m):
             Bpre[j, b] = B[k, j, b]
     for j in range(n):
-        for b in range(na):
+        for b in range(n_aug):
             acc = 0.0
             for r in range(n):
                 acc += Rx[j, r] * Apre[r, b]
@@ -644,14 +644,14 @@ def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k,
             for r in range(n):
                 acc += Rx[j, r] * Bpre[r, b]
             B[k, j, b] = acc
-    if nth > 0:
+    if n_dur > 0:
         g = 0.0
         for j in range(n):
             g += Rt[j] * lamp[j]
         for jt in range(ip + 1):
             for j in range(n):
                 A[k, j, n + jt] += Rt[j]
-            gx[k, n + jt] += g
+            g_aug[k, n + jt] += g
     na_r = nact[i, 2]
     if na_r > 0:
         pw = np.empty(npar + n)
@@ -664,13 +664,13 @@ def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k,
             reg, Hs, 0.0, lay)
         D = np.zeros((nq, nv))
         for j in range(n):
-            for b in range(na):
+            for b in range(n_aug):
                 D[j, b] = Apre[j, b]
             for b in range(m):
-                D[j, na + b] = Bpre[j, b]
+                D[j, n_aug + b] = Bpre[j, b]
         for r in range(m):
-            D[n + r, na + r] = 1.0
-        if nth > 0:
+            D[n + r, n_aug + r] = 1.0
+        if n_dur > 0:
             for jt in range(ip + 1):
                 D[n + m, n + jt] = 1.0
         HD = np.empty((nq, nv))
@@ -685,10 +685,10 @@ def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k,
 
 @njit(cache=True, error_model="numpy")
 def stage_data(code, table, consts, n_reg, has_reset, lay, act, nact, X, U, p, T, offs, A, B, H,
-               gu, gx, ts, seed, nth, Apre, Bpre):
+               gu, g_aug, ts, seed, n_dur, Apre, Bpre):
     """``stage_data_real_seeded`` of :mod:`.numba_stagewise` on the tape: every phase backwards.
 
-    ``Apre``, ``Bpre`` (P, na, na) and (P, na, m): the steps before a
+    ``Apre``, ``Bpre`` (P, n_aug, n_aug) and (P, n_aug, m): the steps before a
     reset (any arrays of that rank where no phase has one).  Returns λ at
     the start.
     """
@@ -706,8 +706,8 @@ def stage_data(code, table, consts, n_reg, has_reset, lay, act, nact, X, U, p, T
     for i in range(P - 1, -1, -1):
         a, b = offs[i], offs[i + 1]
         stage_real(code, table, consts, lay, act, nact, reg, X[a + i:b + i + 1], U[a:b], p, T,
-                   ts, lam, A[a:b], B[a:b], H[a:b], gu[a:b], gx[a:b], i,
-                   seed[a + i:b + i + 1], nth)
+                   ts, lam, A[a:b], B[a:b], H[a:b], gu[a:b], g_aug[a:b], i,
+                   seed[a + i:b + i + 1], n_dur)
         if i + 1 < P and has_reset[i + 1]:  # phase i's last step maps through the reset
             tsw = ts
             for j in range(i + 1):
@@ -715,7 +715,7 @@ def stage_data(code, table, consts, n_reg, has_reset, lay, act, nact, X, U, p, T
             _reset_out(code, table, consts, lay, reg, i + 1, X[b + i], U[b], p, tsw, ro, R,
                        Rx, Rt)
             reset_compose(code, table, consts, lay, act, nact, reg, i + 1, X[b + i], U[b], p,
-                          tsw, b - 1, A, B, H, gx, Rx, Rt, lamp, Apre[i], Bpre[i], nth)
+                          tsw, b - 1, A, B, H, g_aug, Rx, Rt, lamp, Apre[i], Bpre[i], n_dur)
         if i > 0 and has_reset[i]:  # reset_adjoint_{i}: λ⁺ kept, λ ← R_xᵀλ⁺
             tsw = ts
             for j in range(i):

@@ -64,8 +64,7 @@ class HardConstraints:
                     f"the constraint '{c.name}' is the constant {g:.6g}, outside its bounds "
                     f"[{c.lower:g}, {c.upper:g}], and no decision can change it",
                     file=problem.source, path=c.path)
-        t0 = float(getattr(layout.backend, "t0", 0.0))
-        x0 = getattr(layout.backend, "x0", model.x0)
+        t0, x0 = float(layout.backend.t0), layout.backend.x0  # (Backend declares both)
         for c, g in self.nodes.start_violations(x0, layout.p, t0):
             v = float(c.violation(np.array([g]))[0])
             if not v <= self.tol:

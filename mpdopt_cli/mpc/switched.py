@@ -156,7 +156,7 @@ class _Feedback:
         return np.clip(u, self.lower, self.upper) if self.bounded else u
 
 
-def _advance(sim, st: _State, plan: Plan, anchors: dict[int, float], t: float, t_to: float,
+def _advance(sim, plant_at: _State, plan: Plan, anchors: dict[int, float], t: float, t_to: float,
              plant: Plant, ends: list[str | None], receding: bool, feedback=None) -> float:
     """Run the plant from ``t`` to ``t_to`` (or its end) under ``plan``.
 
@@ -164,9 +164,9 @@ def _advance(sim, st: _State, plan: Plan, anchors: dict[int, float], t: float, t
     """
     P = len(ends)
     first_u = None
-    while t < t_to - 1e-12 and not st.done:
-        j = st.phase
-        anchor = anchors.setdefault(j, st.start)
+    while t < t_to - 1e-12 and not plant_at.done:
+        j = plant_at.phase
+        anchor = anchors.setdefault(j, plant_at.start)
         u, k, change = _control(plan, j, t - anchor, anchor)
         if feedback is not None:
             u = feedback.apply(plan, u, k, sim.x, t, j)
@@ -181,24 +181,24 @@ def _advance(sim, st: _State, plan: Plan, anchors: dict[int, float], t: float, t
         t = stop if hit is None else hit
         if hit is not None or t >= end - SNAP:
             sim.end_phase(t, j)
-            st.ended.append((j, st.start, t))
+            plant_at.ended.append((j, plant_at.start, t))
             if j == P - 1:
-                st.done = True
+                plant_at.done = True
             else:
                 if ends[j] is not None:
-                    st.switches.append(t)
-                    st.kinds.append("guard" if hit is not None else "switch")
+                    plant_at.switches.append(t)
+                    plant_at.kinds.append("guard" if hit is not None else "switch")
                 sim.jump(plant.reset(sim.x, t, j + 1))
-                st.phase, st.start = j + 1, t
+                plant_at.phase, plant_at.start = j + 1, t
     return t, first_u
 
 
-def _horizon(problem, st: _State, t_s: float, warm: Plan | None, receding: bool):
+def _horizon(problem, plant_at: _State, t_s: float, warm: Plan | None, receding: bool):
     """(steps, durations, duration bounds, horizon) of the problem solved at ``t_s``."""
-    j = st.phase
+    j = plant_at.phase
     phases = problem.phases[j:]
     ends = decided_ends(problem)[j:]
-    e = t_s - st.start
+    e = t_s - plant_at.start
     steps = [ph.steps for ph in phases]
     durations = [ph.duration for ph in phases]
     bounds = [tuple(ph.duration_bounds) if ph.duration_bounds is not None else (d, d)
@@ -227,7 +227,7 @@ def _horizon(problem, st: _State, t_s: float, warm: Plan | None, receding: bool)
         bounds[0] = (lo, hi)
     elif not receding:
         h = ph.duration / ph.steps
-        left = st.start + ph.duration - t_s
+        left = plant_at.start + ph.duration - t_s
         steps[0] = max(1, int(round(left / h)))
         durations[0] = left
         bounds[0] = (left, left)
@@ -279,10 +279,10 @@ def _resampled(warm: Plan, phase: int, N: int, T: float, offset: float) -> np.nd
     return src[idx]
 
 
-def _solve(controller: Controller, problem, st: _State, y, t_s: float, warm: Plan | None,
+def _solve(controller: Controller, problem, plant_at: _State, y, t_s: float, warm: Plan | None,
            max_iter: int, receding: bool):
-    j = st.phase
-    steps, durations, bounds, horizon = _horizon(problem, st, t_s, warm, receding)
+    j = plant_at.phase
+    steps, durations, bounds, horizon = _horizon(problem, plant_at, t_s, warm, receding)
     base = controller.prep_for(j, [y, _phase_start(warm, j)])
     layout = base.layout.restart(x0=np.asarray(y, float), t0=float(t_s), steps=steps,
                                  durations=durations, duration_bounds=bounds, horizon=horizon)
@@ -294,7 +294,7 @@ def _solve(controller: Controller, problem, st: _State, y, t_s: float, warm: Pla
         for i, N in enumerate(steps):
             if i == 0 and warm.first <= j:  # the current phase, by time since its anchor
                 anchor = getattr(warm, "anchors", {}).get(j, warm.t0 if warm.first == j
-                                                          else st.start)
+                                                          else plant_at.start)
                 offset = t_s - anchor
             else:
                 offset = 0.0
@@ -354,7 +354,7 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
     process, measure, sigma_m = _noise(sym, mpc, seed, S_max, nu)
     feedback = _Feedback(sym, sigma_m, seed, ends) if controller.feedback else None
 
-    sim, st = _Sim(plant, sym.smoothing), _State()
+    sim, plant_at = _Sim(plant, sym.smoothing), _State()
     rows_t, rows_phase, rows_x, rows_y, rows_u, rows_v = [], [], [], [], [], []
     solve_s, iters, conv, failed = [], [], [], []
     plan = first = None
@@ -362,14 +362,14 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
     status, message = 0, ""
     s, t = 0, 0.0
     try:
-        while not st.done and s < S_max:
+        while not plant_at.done and s < S_max:
             t_s = t
             y = sim.x.copy()
             y[:nu] += measure[s]
             # a suffix the file's x0 could not start is built now, outside the solve's time
-            controller.prep_for(st.phase, [y, _phase_start(plan, st.phase)])
+            controller.prep_for(plant_at.phase, [y, _phase_start(plan, plant_at.phase)])
             tic = time.perf_counter()
-            new, res = _solve(controller, problem, st, y, t_s, plan,
+            new, res = _solve(controller, problem, plant_at, y, t_s, plan,
                               problem.solver.max_iter if s == 0 else controller.max_iter,
                               receding)
             dt = time.perf_counter() - tic
@@ -382,7 +382,7 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
             if first is None:
                 first, first_solve_s = plan, dt
             rows_t.append(t_s)
-            rows_phase.append(names[st.phase])
+            rows_phase.append(names[plant_at.phase])
             rows_x.append(sim.x[:nu].copy())
             rows_y.append(y[:nu].copy())
             u_state = sim.x[nu:].copy()  # with smoothing the controls are states
@@ -392,24 +392,24 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
             failed.append(solve_failed(res))
             if feedback is not None:
                 feedback.y0, feedback.t0 = y, t_s
-            t, u0 = _advance(sim, st, plan, plan.anchors, t_s, (s + 1) * Ts, plant, ends,
+            t, u0 = _advance(sim, plant_at, plan, plan.anchors, t_s, (s + 1) * Ts, plant, ends,
                              receding, feedback)
             rows_u.append(u_state if sym.smoothing else u0)
             rows_v.append(u0)
-            if not st.done:
+            if not plant_at.done:
                 sim.disturb(process[s])
             s += 1
             if progress is not None:
                 progress(s, S_max, t_s, dt, int(res.nit), bool(res.success))
-        if not st.done and not receding:
-            status, message = 1, (f"phase '{names[st.phase]}' did not end within its "
+        if not plant_at.done and not receding:
+            status, message = 1, (f"phase '{names[plant_at.phase]}' did not end within its "
                                   "duration bounds on the plant")
     except KeyboardInterrupt:
         status, message = 3, f"interrupted after {len(solve_s)} samples"
     except PlantBlowup as exc:
         status, message = 1, f"{exc} (after {len(solve_s)} samples)"
-    if receding and not st.done and sim.last_u is not None:
-        sim.end_phase(sim.t[-1], st.phase)  # the point cost where the loop stops
+    if receding and not plant_at.done and sim.last_u is not None:
+        sim.end_phase(sim.t[-1], plant_at.phase)  # the point cost where the loop stops
     if status == 0:
         message = f"the loop ran to its end ({s} samples)"
         if any(failed):
@@ -417,7 +417,7 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
             message = (f"{sum(failed)} of {s} solves failed (the shifted previous plan was "
                        "applied)")
     rows_t.append(sim.t[-1])
-    rows_phase.append(names[st.phase])
+    rows_phase.append(names[plant_at.phase])
     rows_x.append(sim.x[:nu].copy())
     rows_y.append(_measured(sim.x, measure[min(s, S_max)], nu)[:nu])
     rows_u.append(sim.x[nu:].copy() if sym.smoothing else
@@ -457,7 +457,7 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
         final_residuals=residuals, first_solve_s=first_solve_s, method=controller.method,
         backend=prep.backend.name, integrator=plant.integrator,
         parameters=dict(plant.parameters), source=problem.source, problem_spec=problem,
-        switch_times=list(st.switches), switch_kinds=list(st.kinds),
+        switch_times=list(plant_at.switches), switch_kinds=list(plant_at.kinds),
         open_loop_switch_times=None if ost is None else list(ost.switches))
     if prep.hard is not None:
         _constraint_results(result, prep, sim, open_sim)
@@ -465,18 +465,18 @@ def run_switched(problem, prep, *, seed, max_iter, progress, replay, timings,
     result.timings = {"load_s": base.get("load_s", 0.0),
                       "compile_s": base.get("compile_s", prep.compile_s) + controller.compile_s,
                       "solve_s": float(np.sum(solve_s))}
-    result.phases = _plant_phases(problem, st, float(sim.t[-1]))
+    result.phases = _plant_phases(problem, plant_at, float(sim.t[-1]))
     result.wall_time_s = time.perf_counter() - started + result.timings["load_s"]
     return result
 
 
-def _plant_phases(problem, st: _State, t_end: float):
+def _plant_phases(problem, plant_at: _State, t_end: float):
     """The phases the plant ran through, with its own switch times."""
     from ..result import PhaseResult
     names = problem.phase_names
     out = [PhaseResult(name=names[j], t_start=a, t_end=b, steps=problem.phases[j].steps)
-           for j, a, b in st.ended]
-    if not st.done:
-        out.append(PhaseResult(name=names[st.phase], t_start=st.start, t_end=t_end,
-                               steps=problem.phases[st.phase].steps))
+           for j, a, b in plant_at.ended]
+    if not plant_at.done:
+        out.append(PhaseResult(name=names[plant_at.phase], t_start=plant_at.start, t_end=t_end,
+                               steps=problem.phases[plant_at.phase].steps))
     return out

@@ -381,33 +381,33 @@ def run(method: Method, x0, *, box: Box, max_iter: int, tol: float, gtol: float,
     """
     x0 = np.asarray(x0, dtype=float)
     shape = x0.shape
-    st = State(x=box.project(x0.reshape(-1).copy()), f=np.nan)
+    state = State(x=box.project(x0.reshape(-1).copy()), f=np.nan)
     costs: list[float] = []
     steps: list[float] = []
 
     def finish(key: str, **values) -> OptimizeResult:
         status, success, message = outcome(key, **values)
-        pg = st.pg
+        pg = state.pg
         gnorm = float(np.max(np.abs(pg))) if pg is not None and pg.size else (
             0.0 if pg is not None else np.nan)
         result = OptimizeResult(
-            x=st.x.reshape(shape), fun=float(st.f),
-            jac=None if st.g is None else st.g.reshape(shape),
-            nit=st.nit, nfev=0, njev=0, nhev=0, status=status, success=success,
+            x=state.x.reshape(shape), fun=float(state.f),
+            jac=None if state.g is None else state.g.reshape(shape),
+            nit=state.nit, nfev=0, njev=0, nhev=0, status=status, success=success,
             message=message, cause=key, cost_history=costs, step_history=steps,
             gradient_norm=gnorm, method=method.name)
         result.update(method.extras())
         return result
 
     try:
-        x, f, g = method.start(st.x)
-        st.x = x
+        x, f, g = method.start(state.x)
+        state.x = x
         if not np.isfinite(f):
-            st.g = g
+            state.g = g
             return finish("nonfinite_x0")
         pg = box.projected_gradient(x, g)
-        st.f, st.g, st.pg = f, g, pg
-        st.gnorm = gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
+        state.f, state.g, state.pg = f, g, pg
+        state.gnorm = gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
         costs.append(f)
         if not np.isfinite(gnorm):
             return finish("line_search", nit=0, reason="non-finite derivatives", gnorm=gnorm)
@@ -415,28 +415,28 @@ def run(method: Method, x0, *, box: Box, max_iter: int, tol: float, gtol: float,
         done = rule.gradient(gnorm, f)
         if done:
             return finish(done[0], **done[1])
-        while st.nit < max_iter:
-            out = method.step(st)
+        while state.nit < max_iter:
+            out = method.step(state)
             if not isinstance(out, Accepted):
                 return finish(out[0], **out[1])
             pg = box.projected_gradient(out.x, out.g) if out.pg is None else out.pg
-            decrease = st.f - out.f
-            st.x, st.f, st.g, st.pg, st.nit = out.x, out.f, out.g, pg, st.nit + 1
-            st.gnorm = gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
+            decrease = state.f - out.f
+            state.x, state.f, state.g, state.pg, state.nit = out.x, out.f, out.g, pg, state.nit + 1
+            state.gnorm = gnorm = float(np.max(np.abs(pg))) if pg.size else 0.0
             costs.append(out.f)
             steps.append(out.alpha)
             if not np.isfinite(gnorm):
-                return finish("line_search", nit=st.nit, reason="non-finite derivatives",
+                return finish("line_search", nit=state.nit, reason="non-finite derivatives",
                               gnorm=gnorm)
             if callback is not None:
                 try:
-                    callback(OptimizeResult(x=st.x.reshape(shape).copy(), fun=st.f,
-                                            jac=st.g.reshape(shape).copy(), nit=st.nit,
+                    callback(OptimizeResult(x=state.x.reshape(shape).copy(), fun=state.f,
+                                            jac=state.g.reshape(shape).copy(), nit=state.nit,
                                             step=out.alpha, gradient_norm=gnorm))
                 except StopIteration:
                     return finish("callback")
-            done = rule.gradient(gnorm, st.f) or rule.decrease(decrease) or \
-                method.after_step(st)
+            done = rule.gradient(gnorm, state.f) or rule.decrease(decrease) or \
+                method.after_step(state)
             if done:
                 return finish(done[0], **done[1])
         return finish("max_iter", max_iter=max_iter)

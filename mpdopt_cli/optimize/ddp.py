@@ -161,14 +161,14 @@ class _NodeTerms:
         parts = self.split(X, U, T)
         with np.errstate(all="ignore"):
             terms = self.hook(*parts, p)
-            hess = None if kern.nth else self.hook.hessian(*parts, p)
+            hess = None if kern.n_dur else self.hook.hessian(*parts, p)
         seed = np.zeros((kern.nodes, X.shape[1]))
         for i, dx in enumerate(terms.dx):
             seed[self.offs[i] + i:self.offs[i + 1] + i + 1] = np.real(dx)
         gu = kern.data(U, X, T, p, seed)
         gu += np.real(np.concatenate(terms.du, axis=0))
         n, m = X.shape[1], U.shape[1]
-        if kern.nth:
+        if kern.n_dur:
             self._with_durations(terms, parts, p, n, m)
             return gu
         D = np.zeros((n + m, n + m))
@@ -194,8 +194,8 @@ class _NodeTerms:
         matter; the last one of the phase here).
         """
         kern = self.kern
-        nth = kern.nth
-        na = n + nth
+        n_dur = kern.n_dur
+        n_aug = n + n_dur
         nq = n + m + 1
         with np.errstate(all="ignore"):
             hess = self.hook.hessian(*parts, p, time=True)
@@ -203,22 +203,22 @@ class _NodeTerms:
         for i, Hn in enumerate(hess):
             a, b = self.offs[i], self.offs[i + 1]
             N = b - a
-            c = np.zeros((N + 1, nth))  # dt_{i,k}/dT_j
+            c = np.zeros((N + 1, n_dur))  # dt_{i,k}/dT_j
             c[:, :i] = 1.0
             c[:, i] = np.arange(N + 1) / N
-            D = np.zeros((N, nq, na + m))
+            D = np.zeros((N, nq, n_aug + m))
             D[:, np.arange(n), np.arange(n)] = 1.0
-            D[:, n + np.arange(m), na + np.arange(m)] = 1.0
-            D[:, n + m, n:na] = c[:N]
+            D[:, n + np.arange(m), n_aug + np.arange(m)] = 1.0
+            D[:, n + m, n:n_aug] = c[:N]
             kern.H[a:b] += np.einsum("kqa,kqr,krb->kab", D, Hn[:-1], D)
             Ab, Bb = kern.last_step(i)  # the step's own map (before a reset)
-            DN = np.zeros((nq, na + m))
-            DN[:n, :na], DN[:n, na:] = Ab[:n], Bb[:n]
-            DN[n:n + m, na:] = np.eye(m)
-            DN[n + m, n:na] = c[N]
+            DN = np.zeros((nq, n_aug + m))
+            DN[:n, :n_aug], DN[:n, n_aug:] = Ab[:n], Bb[:n]
+            DN[n:n + m, n_aug:] = np.eye(m)
+            DN[n + m, n:n_aug] = c[N]
             kern.H[b - 1] += DN.T @ Hn[-1] @ DN
             if dts[i] is not None:
-                kern.gx[b - 1, n:] += np.real(np.asarray(dts[i])) @ c
+                kern.g_aug[b - 1, n:] += np.real(np.asarray(dts[i])) @ c
 
 
 #: The stagewise kernels of every layout they were built for (see :func:`stagewise_for`).
@@ -512,7 +512,7 @@ class StagewiseNewton(Method):
         self.layout.nfev += 1
         self.gpen = gpen = dur.penalty(z)[1]
         if dur.nz:
-            gT = kern.gx[:, n:].sum(axis=0) + kern.time_weight
+            gT = kern.g_aug[:, n:].sum(axis=0) + kern.time_weight
             self.JT = dur.jacobian(z, gT)
             gz = self.JT.T @ gT + gpen
         else:

@@ -633,12 +633,12 @@ class StageProgram:
     nact: np.ndarray
 
 
-def _stage_outputs(kind: str, n: int, m: int, r: int, na: int) -> list[tuple[str, tuple]]:
+def _stage_outputs(kind: str, n: int, m: int, r: int, n_aug: int) -> list[tuple[str, tuple]]:
     if kind == "jac":
         return [("f_x", (n, n)), ("f_u", (n, m)), ("f_t", (n,)), ("L_x", (n,)), ("L_u", (m,)),
                 ("L_t", ())]
     if kind in HESSIANS:
-        return [("H", (na, na))]
+        return [("H", (n_aug, n_aug))]
     return _outputs(kind, n, m, r)
 
 

@@ -25,10 +25,10 @@ from mpdopt_cli.symbolic.codegen import source_hash
 #: of :func:`mpdopt_cli.backends.templates.render` (``__I__`` the phase body).
 REFERENCE = """
 @njit(cache=True, error_model="numpy", inner=True)
-def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
+def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, g_aug, ip, seed):
     # X (N+1, n), U (N, m): the phase's nominal nodes and inputs; T (P,): all
     # phase durations; ts: the horizon's absolute start time; ip: the phase's index (a run-time input, so that the
-    # phases sharing this body share its compiled code too).  nth: 0, or P when the durations are states of the
+    # phases sharing this body share its compiled code too).  n_dur: 0, or P when the durations are states of the
     # recursion (directions and rows ordered x, T, u).  lam (n,): the adjoint
     # just after the phase's end, before its point-cost jump; overwritten
     # with the adjoint at the phase's start.  seed (N+1, n): ∂/∂x of extra terms of J
@@ -37,13 +37,13 @@ def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     N = U.shape[0]
     n = X.shape[1]
     m = U.shape[1]
-    nth = A.shape[1] - n  # a literal of the module: its branches fold
-    na = n + nth
+    n_dur = A.shape[1] - n  # a literal of the module: its branches fold
+    n_aug = n + n_dur
     eps = 1e-30
     cdt = np.complex128
     pc = p.astype(cdt)
     Tc = np.empty(T.shape[0], cdt)
-    gth = np.empty(max(nth, 1), cdt)
+    gth = np.empty(max(n_dur, 1), cdt)
     xc = np.empty(n, cdt)
     uc = np.empty((1, m), cdt)
     Xc = np.empty((2, n), cdt)
@@ -62,7 +62,7 @@ def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
     w_Xb = np.empty(n, cdt)
     w_lam = np.empty(n, cdt)
     for k in range(N - 1, -1, -1):
-        for d in range(na + m):
+        for d in range(n_aug + m):
             for j in range(T.shape[0]):
                 Tc[j] = T[j]
             for j in range(n):
@@ -71,10 +71,10 @@ def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                 uc[0, r] = U[k, r]
             if d < n:
                 xc[d] += 1j * eps
-            elif d < na:
+            elif d < n_aug:
                 Tc[d - n] += 1j * eps
             else:
-                uc[0, d - na] += 1j * eps
+                uc[0, d - n_aug] += 1j * eps
             # h = T_i / N_i, the step's start t0_i + k h, the phase's end t0_i + T_i
             t0c = ts + 0.0 * Tc[0]
             for j in range(ip):
@@ -85,10 +85,10 @@ def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
             forward___I__(xc, uc, pc, tk, hc, Xc, S, Kc, Ls)
             for j in range(n):
                 col = Xc[1, j].imag / eps
-                if d < na:
+                if d < n_aug:
                     A[k, j, d] = col
                 else:
-                    B[k, j, d - na] = col
+                    B[k, j, d - n_aug] = col
             for j in range(n):
                 lamc[j] = lam[j] + seed[k + 1, j]
             for r in range(m):
@@ -104,7 +104,7 @@ def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                 for r in range(m):
                     gUc[0, r] += Phu[r]
             # ∂H_k/∂T_j through h (j = i), the step's start (j <= i) and the end time
-            for j in range(nth):
+            for j in range(n_dur):
                 g = 0.0 * Tc[0]
                 if j == ip:
                     g += (hb + k * sb) / N
@@ -115,17 +115,17 @@ def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
                 gth[j] = g
             for j in range(n):
                 H[k, j, d] = lamc[j].imag / eps
-            for j in range(nth):
+            for j in range(n_dur):
                 H[k, n + j, d] = gth[j].imag / eps
             for r in range(m):
-                H[k, na + r, d] = gUc[0, r].imag / eps
+                H[k, n_aug + r, d] = gUc[0, r].imag / eps
             if d == 0:
                 for j in range(n):
                     lam_new[j] = lamc[j].real
                 for r in range(m):
                     gu[k, r] = gUc[0, r].real
-                for j in range(nth):
-                    gx[k, n + j] = gth[j].real
+                for j in range(n_dur):
+                    g_aug[k, n + j] = gth[j].real
         for j in range(n):
             lam[j] = lam_new[j]
     for j in range(n):  # the start node's seed (the previous phase's end: the same state)
@@ -133,12 +133,12 @@ def stage_data___I__(X, U, p, T, ts, lam, A, B, H, gu, gx, ip, seed):
 """
 
 
-def reference_source(i: int, n: int, m: int, nth: int, tableau: ButcherTableau = RK4) -> str:
-    """``REFERENCE`` rendered for body ``i`` (n, m and nth as literals)."""
-    return render(REFERENCE, {"n": n, "m": m, "nth": nth}, I=i, **tableau.fragments())
+def reference_source(i: int, n: int, m: int, n_dur: int, tableau: ButcherTableau = RK4) -> str:
+    """``REFERENCE`` rendered for body ``i`` (n, m and n_dur as literals)."""
+    return render(REFERENCE, {"n": n, "m": m, "n_dur": n_dur}, I=i, **tableau.fragments())
 
 
-def module_source(model, stage_module: str, nth: int) -> str:
+def module_source(model, stage_module: str, n_dur: int) -> str:
     """The reference module of ``model``; ``stage_module`` names its stagewise module."""
     P = len(model.phases)
     names = [f"{f}_{i}" for i in range(P) for f in ("forward", "backward_ws", "point_grad")]
@@ -149,7 +149,7 @@ def module_source(model, stage_module: str, nth: int) -> str:
               "from mpdopt_cli.backends._numba_env import njit\n"
               f"from {stage_module} import {', '.join(names)}\n")
     bodies = phase_bodies(model)
-    kernels = "".join(reference_source(j, model.n, model.m, nth) for j in sorted(set(bodies)))
+    kernels = "".join(reference_source(j, model.n, model.m, n_dur) for j in sorted(set(bodies)))
     return (header + "\n" + kernels + "\n" + body_aliases(["stage_data"], bodies) + "\n\n"
             + stage_data_source(model, "stage_data", "stage_data") + "\n")
 
@@ -161,5 +161,5 @@ def reference_module(kern):
     arguments of the stagewise module's ``stage_data_real`` and
     ``stage_data_real_seeded``.  Compiled on first call (numba's cache).
     """
-    source = module_source(kern.model, kern.module.__name__, kern.nth)
+    source = module_source(kern.model, kern.module.__name__, kern.n_dur)
     return import_source(f"mpdopt_ref_{source_hash(source)}", source)[0]

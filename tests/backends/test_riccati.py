@@ -62,7 +62,7 @@ def test_sized_riccati_is_the_generic_recursion(n, m):
     for k in range(K):
         G = rng.standard_normal((n + m, n + m))
         H[k] = G @ G.T
-    gu, gx = rng.standard_normal((K, m)), 0.1 * rng.standard_normal((K, n))
+    gu, g_aug = rng.standard_normal((K, m)), 0.1 * rng.standard_normal((K, n))
     lo, hi = np.full(m, -1.0), np.full(m, 1.0)
     U = rng.uniform(-1.0, 1.0, (K, m))
     U[::4, 0] = 1.0  # at the upper bound: held where the gradient pushes up
@@ -71,7 +71,7 @@ def test_sized_riccati_is_the_generic_recursion(n, m):
         outs = []
         for f in (riccati, fast):
             buf = (np.zeros((K, m)), np.zeros((K, m, n)), np.zeros((n, n)), np.zeros(n))
-            outs.append((f(A, B, Hk, gu, gx, delta, U, lo, hi, *buf), buf))
+            outs.append((f(A, B, Hk, gu, g_aug, delta, U, lo, hi, *buf), buf))
         (r0, b0), (r1, b1) = outs
         assert r0 == r1
         for a, b in zip(b0, b1):

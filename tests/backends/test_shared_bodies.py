@@ -56,8 +56,8 @@ def test_each_kernel_is_defined_once_per_body(different, bodies):
         for i in range(P):
             if bodies[i] != i:
                 assert f"\n{name}_{i} = {name}_{bodies[i]}\n" in sweep
-    for nth in (0, P):
-        stage = numba_stagewise.module_source(compiled, "mpdopt_gen_x", nth)
+    for n_dur in (0, P):
+        stage = numba_stagewise.module_source(compiled, "mpdopt_gen_x", n_dur)
         for name in ("stage_real", "_congruence_hess", "_congruence_point_hess",
                      "hess", "point_hess"):
             assert _defs(stage, name) == own, name
@@ -65,7 +65,7 @@ def test_each_kernel_is_defined_once_per_body(different, bodies):
         compile(stage, "<generated>", "exec")  # valid Python as a whole
         # the complex-step reference is the tests' own module, not the method's
         assert _defs(stage, "stage_data") == 0
-        ref = reference_kernels.module_source(compiled, "mpdopt_ddp_x", nth)
+        ref = reference_kernels.module_source(compiled, "mpdopt_ddp_x", n_dur)
         assert _defs(ref, "stage_data") == own
         assert "stage_data_5 = stage_data_0" in ref
         compile(ref, "<reference>", "exec")
@@ -101,7 +101,7 @@ def test_shared_kernels_give_the_reference_cost_and_gradient():
     # their different starts and duration rows; their dJ/dU and dJ/dT are the
     # reference's.
     kern = ddp.stagewise_for(fast.layout)
-    assert kern.nth == P
+    assert kern.n_dur == P
     X = np.zeros((kern.nodes, 2))
     offs = kern.offs
     for i, s in enumerate(a.states):
@@ -109,7 +109,7 @@ def test_shared_kernels_give_the_reference_cost_and_gradient():
     Uall = np.ascontiguousarray(np.concatenate(U))
     gu = kern.data(Uall, X, np.asarray(T, float), np.ascontiguousarray(fast.compiled.p, float))
     assert np.max(np.abs(gu - np.concatenate(a.grad_u))) <= 1e-12 * np.max(np.abs(gu))
-    dT = kern.gx[:, 2:].sum(axis=0) + kern.time_weight
+    dT = kern.g_aug[:, 2:].sum(axis=0) + kern.time_weight
     assert np.max(np.abs(dT - a.grad_T)) <= 1e-12 * np.max(np.abs(a.grad_T))
     assert len(kern.module.stage_real_0.signatures) <= 1  # a callee too, as above
     assert all(getattr(kern.module, f"stage_real_{i}") is kern.module.stage_real_0

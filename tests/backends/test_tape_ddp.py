@@ -29,11 +29,11 @@ from mpdopt_cli.backends.tape_backend import TapeStagewise  # noqa: E402  (needs
 from mpdopt_cli.optimize import ddp  # noqa: E402
 
 #: Two phases, the second a descriptor phase, both durations optimised (the
-#: stage kernels carry the durations as states: nth = P).
+#: stage kernels carry the durations as states: n_dur = P).
 DESCRIPTOR = problem_dict(phases=2, descriptor=True, optimize_duration=True)
 
 #: A reset into the second phase (its R_x, R_t and curvature composed into
-#: the first phase's last step), the durations fixed (nth = 0).
+#: the first phase's last step), the durations fixed (n_dur = 0).
 RESET = {
     "name": "tape-ddp-reset",
     "states": ["y", "vy"], "controls": ["u"],
@@ -80,7 +80,7 @@ def _outputs(kern, prep, seed):
     for s in (None, node_seed):
         kern.H[:] = 0.0
         out += [kern.data(U, X, T, p, s).copy(), kern.A.copy(), kern.B.copy(), kern.H.copy(),
-                kern.gx.copy()]
+                kern.g_aug.copy()]
         if kern.Apre is not None:
             out += [kern.Apre.copy(), kern.Bpre.copy()]
     for delta in (1e-8, 30.0):  # the first may fail (not positive definite), the second not
@@ -102,7 +102,7 @@ def test_stage_data_is_the_compiled_kernels(pair):
     if name == "reset":
         assert kernels[0].Apre is not None  # the reset path ran
     else:
-        assert kernels[0].nth == 2  # the durations' rows and columns ran
+        assert kernels[0].n_dur == 2  # the durations' rows and columns ran
     for a, b in zip(got, want):
         assert np.array_equal(np.asarray(a), np.asarray(b)), name
     assert np.abs(want[4]).max() > 0  # the Hessians are not trivially zero

@@ -35,7 +35,7 @@ TEMPLATES = {
     "CONGRUENCE": stage_kernels.CONGRUENCE, "RESET": stage_kernels.RESET,
 }
 
-#: The two sizes each template is rendered for: (n, m, nth).
+#: The two sizes each template is rendered for: (n, m, n_dur).
 SIZES = [(1, 0, 0), (3, 2, 2)]
 
 _BUILTINS = set(dir(builtins))
@@ -75,13 +75,13 @@ def redefined(source: str) -> list[str]:
     return sorted({n for n in names if names.count(n) > 1})
 
 
-def _rendered(n: int, m: int, nth: int) -> dict[str, str]:
+def _rendered(n: int, m: int, n_dur: int) -> dict[str, str]:
     """Each template rendered for body 1 (phase 1 for the reset) at these sizes."""
     return {"_KERNELS": numba_backend.kernels_source(1, n, m),
-            "REFERENCE": reference_kernels.reference_source(1, n, m, nth),
-            "REAL": stage_kernels.real_source(1, n, m, nth),
-            "CONGRUENCE": stage_kernels.congruence_source("hess_1", 2, n + nth + m),
-            "RESET": stage_kernels.reset_source(1, n, m, nth),
+            "REFERENCE": reference_kernels.reference_source(1, n, m, n_dur),
+            "REAL": stage_kernels.real_source(1, n, m, n_dur),
+            "CONGRUENCE": stage_kernels.congruence_source("hess_1", 2, n + n_dur + m),
+            "RESET": stage_kernels.reset_source(1, n, m, n_dur),
             "riccati": render(inspect.getsource(riccati.riccati.py_func), {"n": n, "m": m})}
 
 
@@ -99,25 +99,25 @@ def test_each_template_is_valid_python_as_it_stands(name):
     assert re.search(r"__[A-Z][A-Z0-9]*__", TEMPLATES[name])  # it has placeholders
 
 
-@pytest.mark.parametrize("n, m, nth", SIZES)
-def test_rendered_templates_compile_and_name_nothing_undefined(n, m, nth):
-    for name, source in _rendered(n, m, nth).items():
+@pytest.mark.parametrize("n, m, n_dur", SIZES)
+def test_rendered_templates_compile_and_name_nothing_undefined(n, m, n_dur):
+    for name, source in _rendered(n, m, n_dur).items():
         compile(source, f"<{name}>", "exec")
         assert not re.search(r"__[A-Z][A-Z0-9]*__", source), name  # every placeholder filled
         assert undefined_names(source, _EXTERN) == set(), name
         assert redefined(source) == [], name
 
 
-@pytest.mark.parametrize("n, m, nth", SIZES)
-def test_sizes_are_literals_of_the_rendered_source(n, m, nth):
-    src = _rendered(n, m, nth)
-    assert f"\n    n = {n}\n    m = {m}\n    nth = {nth}  # a literal" in src["REAL"]
-    assert f"\n    n = {n}\n    m = {m}\n    nth = {nth}\n" in src["RESET"]
-    assert f"\n    na = 2\n    nv = {n + nth + m}\n" in src["CONGRUENCE"]
+@pytest.mark.parametrize("n, m, n_dur", SIZES)
+def test_sizes_are_literals_of_the_rendered_source(n, m, n_dur):
+    src = _rendered(n, m, n_dur)
+    assert f"\n    n = {n}\n    m = {m}\n    n_dur = {n_dur}  # a literal" in src["REAL"]
+    assert f"\n    n = {n}\n    m = {m}\n    n_dur = {n_dur}\n" in src["RESET"]
+    assert f"\n    n_aug = 2\n    nv = {n + n_dur + m}\n" in src["CONGRUENCE"]
     assert f"\n    n = {n}\n    m = {m}\n" in src["riccati"]
     for name in ("_KERNELS", "REAL", "REFERENCE", "RESET"):
         # no size is read from an array any more (the literals are the only definitions)
-        assert not re.search(r"\b(n|m|nth) = \w+\.shape", src[name]), name
+        assert not re.search(r"\b(n|m|n_dur) = \w+\.shape", src[name]), name
 
 
 #: A 1-state model without controls (its duration the decision), and a 3-state, 2-input one in two
@@ -145,12 +145,12 @@ def test_generated_modules_compile_and_name_nothing_undefined(data):
     compile(sweep, "<sweep>", "exec")
     assert undefined_names(sweep) == set()
     assert redefined(sweep) == []
-    for nth in sorted({0, len(compiled.phases)}):
-        stage = numba_stagewise.module_source(compiled, "mpdopt_gen_x", nth)
+    for n_dur in sorted({0, len(compiled.phases)}):
+        stage = numba_stagewise.module_source(compiled, "mpdopt_gen_x", n_dur)
         compile(stage, "<stagewise>", "exec")
         assert undefined_names(stage) == set()
         assert redefined(stage) == []
-        ref = reference_kernels.module_source(compiled, "mpdopt_ddp_x", nth)
+        ref = reference_kernels.module_source(compiled, "mpdopt_ddp_x", n_dur)
         compile(ref, "<reference>", "exec")
         assert undefined_names(ref) == set()
     if data is LARGE:

@@ -61,7 +61,7 @@ def _nominal(prep, w):
     gu = kern.data(U, X, T, lay.p)
     gz = dur.penalty(z)[1]
     if dur.nz:
-        gT = kern.gx[:, n:].sum(axis=0) + kern.time_weight
+        gT = kern.g_aug[:, n:].sum(axis=0) + kern.time_weight
         gz = gz + dur.jacobian(z, gT).T @ gT
     return kern, dur, U, X, z, J, np.concatenate([gu.reshape(-1), gz])
 
@@ -102,7 +102,7 @@ def test_riccati_step_is_the_newton_step(case):
     ok, d1, d2 = kern.riccati(U, 0.0, -inf, inf)
     assert ok
     n = lay.model.n
-    JT = dur.jacobian(z, kern.gx[:, n:].sum(axis=0) + kern.time_weight) if dur.nz else None
+    JT = dur.jacobian(z, kern.g_aug[:, n:].sum(axis=0) + kern.time_weight) if dur.nz else None
     dz, e1, e2 = (dur.step(kern, z, JT, dur.penalty(z)[1], n) if dur.nz
                   else (np.zeros(0), 0, 0))
     xi = np.zeros(kern.A.shape[1])
@@ -136,7 +136,7 @@ def test_real_stage_kernel_is_the_complex_step_kernel(case):
     w = random_w(prep, seed=5)
     kern, dur, U, X, z, J, g = _nominal(prep, w)
     T, p = dur.T(z), prep.layout.p
-    real = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.gx)]
+    real = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.g_aug)]
     cplx = [np.zeros_like(a) for a in real]
     lam_real = kern.module.stage_data_real(X, U, p, T, kern.offs, *real)
     lam_cplx = reference_module(kern).stage_data(X, U, p, T, kern.offs, *cplx)
@@ -144,7 +144,7 @@ def test_real_stage_kernel_is_the_complex_step_kernel(case):
         assert np.max(np.abs(a - b)) <= 1e-12 * max(np.max(np.abs(b)), 1e-300)
     # a Hessian, not zeros on both sides (and the duration rows where they are states)
     assert np.max(np.abs(real[2][:, :kern.A.shape[1]])) > 0
-    if kern.nth:
+    if kern.n_dur:
         assert np.max(np.abs(real[2][:, prep.layout.model.n:kern.A.shape[1]])) > 0
 
 

@@ -190,13 +190,13 @@ def test_seeded_stage_data_matches_its_complex_step_reference(nonlinear):
     seed = np.random.default_rng(5).normal(size=(kern.nodes, n))
     outs = []
     for kernel in (kern.module.stage_data_real_seeded, reference_module(kern).stage_data_seeded):
-        bufs = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.gx)]
+        bufs = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.g_aug)]
         bufs[0][:] = kern.A  # the durations' rows (none here) as the kernels keep them
         lam = kernel(X, U, p, T, kern.offs, *bufs, 0.0, seed)
         outs.append((lam, *bufs))
     for a, b in zip(*outs):
         assert np.allclose(a, b, rtol=1e-9, atol=1e-9)
     # and the seed matters: the unseeded gradient differs
-    plain = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.gx)]
+    plain = [np.zeros_like(a) for a in (kern.A, kern.B, kern.H, kern.gu, kern.g_aug)]
     kern.module.stage_data_real(X, U, p, T, kern.offs, *plain)
     assert not np.allclose(plain[3], outs[0][4])

@@ -79,7 +79,7 @@ def nominal(layout, w):
     gz = np.zeros(0)
     JT = None
     if dur.nz:
-        gT = kern.gx[:, n:].sum(axis=0) + kern.time_weight
+        gT = kern.g_aug[:, n:].sum(axis=0) + kern.time_weight
         JT = dur.jacobian(z, gT)
         gz = JT.T @ gT
     return kern, dur, U, X, z, JT, J, np.concatenate([gu.reshape(-1), gz])
