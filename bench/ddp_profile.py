@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from mpdopt_cli.api import prepare, solve
-from mpdopt_cli.optimize.ddp import stagewise_for
+from mpdopt_cli.ddp.method import stagewise_for
 
 
 def per_call_us(f, n=200):

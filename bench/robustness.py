@@ -49,7 +49,7 @@ from timing import machine, table  # noqa: E402
 
 from mpdopt_cli import prepare, solve  # noqa: E402
 from mpdopt_cli.api import evaluate_controls  # noqa: E402
-from mpdopt_cli.optimize.ddp import applicable  # noqa: E402
+from mpdopt_cli.ddp.method import applicable  # noqa: E402
 from mpdopt_cli.spec.load import problem_from_dict, read_file  # noqa: E402
 
 #: Relative tolerance of "reaches the best J".

@@ -35,7 +35,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
 from mpdopt_cli import load_problem, prepare, solve  # noqa: E402
-from mpdopt_cli.optimize.ddp import applicable  # noqa: E402
+from mpdopt_cli.ddp.method import applicable  # noqa: E402
 from timing import fmt_s, machine, per_call, repeated, table  # noqa: E402
 
 #: Iteration cap of steepest descent and CG (L-BFGS keeps the file's max_iter).

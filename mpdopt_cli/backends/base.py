@@ -223,10 +223,10 @@ class Backend(ABC):
     def stagewise(self, durations: bool = False, *, x0=None, t0: float = 0.0, steps=None):
         """The ddp method's stage kernels of this model, for a start and grid.
 
-        What the method consumes (:mod:`mpdopt_cli.optimize.ddp`): the
+        What the method consumes (:mod:`mpdopt_cli.ddp.method`): the
         stage data (A, B, the stage Hessians, dJ/dU), the Riccati pass and
         the feedback rollout, as a
-        :class:`~mpdopt_cli.backends.numba_stagewise.Stagewise`.  By default
+        :class:`~mpdopt_cli.ddp.kernels.Stagewise`.  By default
         the model's compiled kernels, generated and compiled (or loaded from
         the cache) from :attr:`module` (generated here too where the backend
         has none); a backend that runs them another way overrides it (the
@@ -242,7 +242,7 @@ class Backend(ABC):
             The start state, start time (s) and step counts of the kernels.
         """
         from .numba_backend import load_module
-        from .numba_stagewise import Stagewise
+        from ..ddp.kernels import Stagewise
 
         sweep = self.module if self.module is not None else load_module(self.model)[0]
         return Stagewise(self.model, sweep, durations=durations, x0=x0, t0=t0, steps=steps)

@@ -26,8 +26,8 @@ from ..symbolic.codegen import source_hash
 from ..symbolic.tape import TapeError, model_program, stage_program
 from . import tape_vm
 from .base import Backend, node_seeds, node_time_adjoints, node_time_grid, packed_evaluation
-from .numba_stagewise import Stagewise
-from .riccati import riccati
+from ..ddp.kernels import Stagewise
+from ..ddp.riccati import riccati
 
 
 def auto_backend(model, method: str = "auto") -> str:
@@ -243,7 +243,7 @@ class TapeBackend(Backend):
 
 
 class TapeStagewise(Stagewise):
-    """:class:`~.numba_stagewise.Stagewise` with its kernels interpreted: nothing compiled per model.
+    """:class:`~mpdopt_cli.ddp.kernels.Stagewise` with its kernels interpreted: nothing compiled per model.
 
     The stage data and the rollout run :mod:`.tape_vm`'s generic kernels on
     the model's :func:`~mpdopt_cli.symbolic.tape.stage_program`, the

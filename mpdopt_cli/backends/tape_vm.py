@@ -322,8 +322,8 @@ def backward(code, table, consts, n_reg, has_reset, lay, U, p, T, ts, offs, tw, 
 
 # ---------------------------------------------------------------------------
 # The stage kernels of the ddp method over a stagewise program
-# (symbolic.tape.stage_program): the templates of .stage_kernels and the
-# horizon loops of .numba_stagewise with every call of a generated function
+# (symbolic.tape.stage_program): the templates of mpdopt_cli.ddp.stage_templates and the
+# horizon loops of mpdopt_cli.ddp.kernels with every call of a generated function
 # replaced by its tape, and the sizes (n, m, n_dur) run-time values.  The
 # arithmetic is theirs, operation for operation (no reassociation without
 # fastmath), so the stage data and the rollout are those of the specialised
@@ -362,7 +362,7 @@ def congruence(Hs, act, n_aug, D, HD, out, nv):
 @njit(cache=True, error_model="numpy")
 def stage_real(code, table, consts, lay, act, nact, reg, X, U, p, T, ts, lam, A, B, H, gu, g_aug,
                ip, seed, n_dur):
-    """``stage_real_{i}`` of :data:`.stage_kernels.REAL` for phase ``ip`` on the tape.
+    """``stage_real_{i}`` of :data:`mpdopt_cli.ddp.stage_templates.REAL` for phase ``ip`` on the tape.
 
     ``reg``: the registers, constants written; ``act``, ``nact``: the
     program's active blocks.  See the template for the equations.
@@ -620,7 +620,7 @@ def _reset_out(code, table, consts, lay, reg, i, xm, u, p, tsw, ro, R, Rx, Rt):
 @njit(cache=True, error_model="numpy")
 def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k, A, B, H, g_aug,
                   Rx, Rt, lamp, Apre, Bpre, n_dur):
-    """``reset_compose_{i}`` of :data:`.stage_kernels.RESET` on the tape (phase i's reset)."""
+    """``reset_compose_{i}`` of :data:`mpdopt_cli.ddp.stage_templates.RESET` on the tape (phase i's reset)."""
     n = Rx.shape[0]
     m = B.shape[2]
     n_aug = n + n_dur
@@ -686,7 +686,7 @@ def reset_compose(code, table, consts, lay, act, nact, reg, i, xm, u, p, tsw, k,
 @njit(cache=True, error_model="numpy")
 def stage_data(code, table, consts, n_reg, has_reset, lay, act, nact, X, U, p, T, offs, A, B, H,
                gu, g_aug, ts, seed, n_dur, Apre, Bpre):
-    """``stage_data_real_seeded`` of :mod:`.numba_stagewise` on the tape: every phase backwards.
+    """``stage_data_real_seeded`` of :mod:`mpdopt_cli.ddp.kernels` on the tape: every phase backwards.
 
     ``Apre``, ``Bpre`` (P, n_aug, n_aug) and (P, n_aug, m): the steps before a
     reset (any arrays of that rank where no phase has one).  Returns λ at
@@ -735,7 +735,7 @@ def stage_data(code, table, consts, n_reg, has_reset, lay, act, nact, X, U, p, T
 @njit(cache=True, error_model="numpy")
 def rollout(code, table, consts, n_reg, has_reset, lay, x0, ts, Ub, Xb, kff, Kfb, alpha, p, T,
             dT, offs, lo, hi, tw, Un, X, res, roffs):
-    """``rollout`` of :mod:`.numba_stagewise` on the tape: J of the feedback rollout."""
+    """``rollout`` of :mod:`mpdopt_cli.ddp.kernels` on the tape: J of the feedback rollout."""
     P = T.shape[0]
     n = X.shape[1]
     m = Ub.shape[1]

@@ -17,7 +17,7 @@ first iteration, in its order, and where ``check`` does the same:
    (:class:`~mpdopt_cli.constraints.HardConstraints`);
 5. the animation table (:func:`~mpdopt_cli.report.animation.plan_animation`);
 6. whether the file's method applies (``method = "ddp"`` asked by name:
-   :func:`mpdopt_cli.optimize.ddp.applicable`, the test a solve makes).
+   :func:`mpdopt_cli.ddp.method.applicable`, the test a solve makes).
 
 The backend name and every ``[solver]`` value are checked by the file's
 schema in step 1.  Not checked: the default folder ``results/<name>`` that a
@@ -103,7 +103,7 @@ def validate(file: Path, overrides: list[str]):
     if problem.solver.method == "ddp":
         # Asked by name, ddp must apply ("auto" falls back on lbfgs).  Its
         # module loads numba (it compiles nothing here): only for such files.
-        from ..optimize.ddp import StagewiseNewton
+        from ..ddp.method import StagewiseNewton
         StagewiseNewton.require(layout)
     return problem, compiled, layout
 

@@ -15,7 +15,7 @@ from ..errors import ProblemError
 from .base import OPTIONS, OUTCOMES, STOPS, Method, OptimizeResult, StopRule, check_number, run
 from .bounds import Box
 from .cg import ConjugateGradient
-from .ddp import StagewiseNewton
+from ..ddp.method import StagewiseNewton
 from .descent import LINE_SEARCHES, LineSearchMethod
 from .lbfgs import LBFGS
 from .newton_cg import NewtonCG

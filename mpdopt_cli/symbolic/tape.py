@@ -646,7 +646,7 @@ def stage_program(compiled) -> StageProgram:
     """The stage kernels' functions of a compiled model as tapes, cached under its key.
 
     Lowered, like :func:`model_program`, from the numba dialect that
-    :mod:`~mpdopt_cli.backends.numba_stagewise` compiles (the model's
+    :mod:`~mpdopt_cli.ddp.kernels` compiles (the model's
     functions and :func:`~mpdopt_cli.symbolic.compile.second_order_source`),
     so the interpreted stage kernels round as the specialised ones do.
 

@@ -1,21 +1,21 @@
 """The complex-step reference of the stagewise kernels, which only the tests use.
 
 ``stage_data_seeded`` (and ``stage_data``, its unseeded form) give what the
-method's ``stage_data_real_seeded`` of :mod:`mpdopt_cli.backends.numba_stagewise`
+method's ``stage_data_real_seeded`` of :mod:`mpdopt_cli.ddp.kernels`
 gives, A_k, B_k, ∇²H_k, dJ/du_k, the duration terms and λ at the start, by
 another route: each column is one complex step (ε = 1e-30) through one RK4
 step (``forward_i``) and its adjoint (``backward_ws_i``), the kernels of the
 sweep, so derivatives come out exact to round-off without any second
 derivative of the model.  The module is generated per model beside the
 method's stagewise module (it imports that module's sweep kernels and reset
-kernels, and uses its horizon, :func:`~mpdopt_cli.backends.numba_stagewise.stage_data_source`),
+kernels, and uses its horizon, :func:`~mpdopt_cli.ddp.kernels.stage_data_source`),
 so only the reference itself is compiled for a test.
 """
 
 from __future__ import annotations
 
 from mpdopt_cli.backends.numba_backend import body_aliases, phase_bodies
-from mpdopt_cli.backends.numba_stagewise import reset_phases, stage_data_source
+from mpdopt_cli.ddp.kernels import reset_phases, stage_data_source
 from mpdopt_cli.backends.tableau import RK4, ButcherTableau
 from mpdopt_cli.backends.templates import render
 from mpdopt_cli.cache import import_source
@@ -155,7 +155,7 @@ def module_source(model, stage_module: str, n_dur: int) -> str:
 
 
 def reference_module(kern):
-    """The reference kernels of a :class:`~mpdopt_cli.backends.numba_stagewise.Stagewise`.
+    """The reference kernels of a :class:`~mpdopt_cli.ddp.kernels.Stagewise`.
 
     Its functions ``stage_data`` and ``stage_data_seeded`` take the
     arguments of the stagewise module's ``stage_data_real`` and

@@ -107,8 +107,8 @@ def _signatures(*modules):
 def test_a_restart_compiles_nothing(method):
     """The start state, start time, step counts and durations are run-time
     inputs of every compiled kernel: a restarted solve adds no signature."""
-    from mpdopt_cli.backends.riccati import sized_riccati
-    from mpdopt_cli.optimize.ddp import stagewise_for
+    from mpdopt_cli.ddp.riccati import sized_riccati
+    from mpdopt_cli.ddp.method import stagewise_for
 
     prep = prepared(problem(), "numba")
     solve(prep, method=method)

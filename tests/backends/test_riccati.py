@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mpdopt_cli.backends.riccati import shifted_newton_step
+from mpdopt_cli.ddp.riccati import shifted_newton_step
 
 D0, DMIN, DMAX = 1e-4, 1e-20, 1e40
 #: Ipopt's schedule, written out independently of the method's table
@@ -52,7 +52,7 @@ def test_sized_riccati_is_the_generic_recursion(n, m):
     """The copy compiled for one size does the generic code's arithmetic:
     the same gains and model change to the last bit, bounds held alike, and
     the same refusal of a model that is not positive definite."""
-    from mpdopt_cli.backends.riccati import riccati, sized_riccati
+    from mpdopt_cli.ddp.riccati import riccati, sized_riccati
 
     rng = np.random.default_rng(n + m)
     K = 30

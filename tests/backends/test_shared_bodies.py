@@ -13,8 +13,9 @@ import pytest
 
 from tests.backends import reference_kernels
 from tests.helpers import PENDULUM_PHASE, prepared, random_w
-from mpdopt_cli.backends import numba_backend, numba_stagewise
-from mpdopt_cli.optimize import ddp
+from mpdopt_cli.backends import numba_backend
+from mpdopt_cli.ddp import kernels as numba_stagewise
+from mpdopt_cli.ddp import method as ddp
 from mpdopt_cli.spec import problem_from_dict
 from mpdopt_cli.symbolic.compile import compile_model
 from mpdopt_cli.symbolic.model import build_model

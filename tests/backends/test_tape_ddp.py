@@ -1,7 +1,7 @@
 """The ddp method on the tape: the compiled stage kernels' numbers, with no compile per model.
 
 The reference is the specialised code of the same model: the stagewise
-module that :mod:`mpdopt_cli.backends.numba_stagewise` generates and numba
+module that :mod:`mpdopt_cli.ddp.kernels` generates and numba
 compiles, with the Riccati recursion compiled for the model's size.  The
 tape's kernels (:mod:`mpdopt_cli.backends.tape_vm`) are generic code that
 only shares the arithmetic with it, so bit-for-bit agreement of every
@@ -26,7 +26,7 @@ from mpdopt_cli.spec import problem_from_dict
 pytest.importorskip("numba")
 
 from mpdopt_cli.backends.tape_backend import TapeStagewise  # noqa: E402  (needs numba)
-from mpdopt_cli.optimize import ddp  # noqa: E402
+from mpdopt_cli.ddp import method as ddp  # noqa: E402
 
 #: Two phases, the second a descriptor phase, both durations optimised (the
 #: stage kernels carry the durations as states: n_dur = P).
@@ -204,7 +204,7 @@ def test_background_compile_records_the_kernels_and_runs_once(pair, tmp_path, mo
 
 
 def _signatures():
-    from mpdopt_cli.backends import riccati, tape_vm
+    from mpdopt_cli.ddp import riccati, tape_vm
 
     funcs = dict(vars(tape_vm), riccati=riccati.riccati)
     return {name: len(f.signatures) for name, f in funcs.items() if hasattr(f, "signatures")}

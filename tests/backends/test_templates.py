@@ -21,7 +21,10 @@ import numpy as np
 import pytest
 
 from tests.backends import reference_kernels
-from mpdopt_cli.backends import numba_backend, numba_stagewise, riccati, stage_kernels
+from mpdopt_cli.backends import numba_backend
+from mpdopt_cli.ddp import kernels as numba_stagewise
+from mpdopt_cli.ddp import riccati
+from mpdopt_cli.ddp import stage_templates as stage_kernels
 from mpdopt_cli.backends.tableau import RK4, ButcherTableau, stage_select
 from mpdopt_cli.backends.templates import render
 from mpdopt_cli.spec import problem_from_dict

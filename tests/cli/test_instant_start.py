@@ -91,7 +91,7 @@ def test_check_of_a_file_with_an_animation_imports_no_matplotlib(tmp_path):
 def test_the_solve_commands_modules_import_no_scipy_optimizers_or_matplotlib():
     # matplotlib is loaded when the figures are drawn, scipy.optimize never.
     code = ("import sys; import mpdopt_cli.commands.solve, mpdopt_cli.api, "
-            "mpdopt_cli.optimize.ddp; print(sorted(m for m in ('scipy.optimize', "
+            "mpdopt_cli.ddp.method; print(sorted(m for m in ('scipy.optimize', "
             "'matplotlib', 'PIL') if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=300, check=True)

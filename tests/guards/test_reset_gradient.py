@@ -132,7 +132,7 @@ def test_auto_picks_ddp_through_resets():
     """A reset without a guard (no node terms): the stagewise Newton method passes
     the switch through the reset (its exact first and second derivatives), so
     "auto" runs it."""
-    from mpdopt_cli.optimize import ddp
+    from mpdopt_cli.ddp import method as ddp
 
     data = copy.deepcopy(PROBLEM)
     data["phases"][0].pop("guard")

@@ -218,7 +218,8 @@ def test_feedback_needs_the_ddp_method():
 def test_nothing_is_compiled_inside_the_loop(monkeypatch):
     # Once the controller exists, a code generation, a model compile or a new
     # set of ddp kernels inside the loop fails the test.
-    from mpdopt_cli.backends import numba_backend, numba_stagewise
+    from mpdopt_cli.backends import numba_backend
+    from mpdopt_cli.ddp import kernels as numba_stagewise
     from mpdopt_cli.mpc import loop as loop_module
     from mpdopt_cli.symbolic import compile as compile_module
 

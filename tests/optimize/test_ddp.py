@@ -15,7 +15,7 @@ from tests.backends.reference_kernels import reference_module
 from tests.helpers import complex_step_gradient, prepared, problem_dict, random_w
 from mpdopt_cli import prepare, solve
 from mpdopt_cli.errors import ProblemError
-from mpdopt_cli.optimize import ddp
+from mpdopt_cli.ddp import method as ddp
 
 # Every dynamics form and phase layout the method accepts (descriptor form on
 # the odd phases only, so the last case mixes both forms).

@@ -19,7 +19,7 @@ from tests.constraints.test_constraints_lq import T as T_LQ
 
 from tests.backends.reference_kernels import reference_module
 from mpdopt_cli import api
-from mpdopt_cli.optimize import ddp
+from mpdopt_cli.ddp import method as ddp
 from mpdopt_cli.spec import problem_from_dict
 
 

@@ -28,7 +28,7 @@ from tests.optimize.test_ddp_constraints import _nonlinear
 from tests.optimize.test_ddp_resets import PROBLEM, dense_hessian, newton_pair, nominal
 
 from mpdopt_cli import api, solve
-from mpdopt_cli.optimize import ddp
+from mpdopt_cli.ddp import method as ddp
 from mpdopt_cli.spec import problem_from_dict
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from mpdopt_cli import api, solve
-from mpdopt_cli.optimize import ddp
+from mpdopt_cli.ddp import method as ddp
 from mpdopt_cli.spec import problem_from_dict
 
 DYN = {"y": "vy", "vy": "u - g - 0.1*vy*y"}

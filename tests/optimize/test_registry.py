@@ -15,11 +15,11 @@ import pytest
 from tests.helpers import prepared, problem_dict
 from mpdopt_cli import choices, solve
 from mpdopt_cli.api import decision_bounds
-from mpdopt_cli.backends.riccati import shifted_newton_step
+from mpdopt_cli.ddp.riccati import shifted_newton_step
 from mpdopt_cli.errors import ProblemError
 from mpdopt_cli.optimize import METHODS, OPTIONS, minimize
 from mpdopt_cli.optimize.base import Accepted, Box, Method, run
-from mpdopt_cli.optimize.ddp import INERTIA, stagewise_for
+from mpdopt_cli.ddp.method import INERTIA, stagewise_for
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ import pytest
 
 from mpdopt_cli import prepare
 from mpdopt_cli.api import decision_bounds
-from mpdopt_cli.optimize.ddp import _Durations
+from mpdopt_cli.ddp.method import _Durations
 from mpdopt_cli.spec.load import problem_from_dict, read_file
 
 SWITCHTIME = Path(__file__).resolve().parents[2] / "problems" / "switched-linear-switchtime.toml"

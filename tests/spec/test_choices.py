@@ -31,7 +31,7 @@ def test_spec_literals_are_the_choices():
 
 
 def test_registries_implement_every_choice():
-    # "auto" picks among the others; "ddp" is the stagewise Newton method of optimize/ddp.py
+    # "auto" picks among the others; "ddp" is the stagewise Newton method of ddp/method.py
     assert set(choices.METHOD_NAMES) == {"auto", "ddp", *METHODS}
     assert set(choices.BACKEND_NAMES) == {"auto", *BACKENDS}
     assert set(choices.LINE_SEARCH_NAMES) == set(LINE_SEARCHES)

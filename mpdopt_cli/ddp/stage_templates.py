@@ -2,7 +2,7 @@
 
 Each is a valid Python module text with named placeholders, rendered by
 :func:`.templates.render` (the ``*_source`` functions below):
-:mod:`.numba_stagewise` renders them once per phase body of a model (the
+:mod:`.kernels` renders them once per phase body of a model (the
 phases with the same expressions share one, :attr:`CompiledModel.bodies`)
 into its generated module; the phase's index ``ip``, which places it on the
 horizon (its start time, its duration's row), is a run-time argument, and
@@ -31,8 +31,8 @@ module), so they are compiled without a CPython wrapper (``inner=True``,
 
 from __future__ import annotations
 
-from .tableau import RK4, ButcherTableau
-from .templates import render
+from ..backends.tableau import RK4, ButcherTableau
+from ..backends.templates import render
 
 
 def _stage_fragments(tableau: ButcherTableau) -> dict:

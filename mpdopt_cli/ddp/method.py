@@ -5,7 +5,7 @@ Single shooting with the structure of the problem kept: each iteration
 1. linearises every RK4 step and takes the exact Hessian of every step's
    Hamiltonian along the current trajectory (one RK4 step, its adjoint and
    the symbolic second derivatives of the phase functions,
-   :mod:`mpdopt_cli.backends.numba_stagewise`);
+   :mod:`mpdopt_cli.ddp.kernels`);
 2. runs the Riccati recursion of the stagewise Newton step (Dunn &
    Bertsekas 1989) on the controls not held at a bound, with the Hessian of
    J(U) shifted by δI where the model is not convex (δ on the controls'
@@ -69,8 +69,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..backends.riccati import shifted_newton_step
-from .base import Accepted, Box, Method, State
+from .riccati import shifted_newton_step
+from ..optimize.base import Accepted, Box, Method, State
 
 #: Step lengths of the forward pass.
 ALPHAS = tuple(0.5 ** j for j in range(12))
@@ -97,7 +97,7 @@ class InertiaSchedule:
     memory: float = 3.0
 
     def constants(self) -> tuple[float, float, float, float, float, float]:
-        """The fields in order, as :func:`~mpdopt_cli.backends.riccati.shifted_newton_step` takes them."""
+        """The fields in order, as :func:`~mpdopt_cli.ddp.riccati.shifted_newton_step` takes them."""
         return (self.first, self.least, self.most, self.first_growth, self.growth, self.memory)
 
     def after(self, delta: float, last: float) -> float:

@@ -1,6 +1,6 @@
 """Stagewise derivatives, a Riccati recursion and a feedback rollout (numba).
 
-What the ``ddp`` method (:mod:`mpdopt_cli.optimize.ddp`) needs beyond one
+What the ``ddp`` method (:mod:`mpdopt_cli.ddp.method`) needs beyond one
 sweep, generated per model into a second module beside the sweep's (it
 imports that module's phase functions and RK4 kernels, so both integrate
 with the very same arithmetic):
@@ -40,7 +40,7 @@ kernels the horizon's kernels pass the adjoint back through R_xᵀ
 (``reset_adjoint_{i}``), then compose that step's A_k, B_k with R_x (and
 R_t on the durations), add λ⁺ᵀR_t to its duration terms and the reset's
 curvature D_Fᵀ∇²(λ⁺ᵀR)D_F to its Hessian (``reset_compose_{i}``,
-:data:`.stage_kernels.RESET`); the step's own A_k, B_k are kept (``Apre``,
+:data:`.stage_templates.RESET`); the step's own A_k, B_k are kept (``Apre``,
 ``Bpre``) for node terms at x⁻.  A model without resets gets none of this
 code (its generated module does not change).
 """
@@ -54,11 +54,11 @@ import numpy as np
 from ..cache import import_source
 from ..symbolic.codegen import source_hash
 from ..symbolic.compile import second_order_source
-from .numba_backend import body_aliases, phase_bodies, residual_offsets, rk4_step
+from ..backends.numba_backend import body_aliases, phase_bodies, residual_offsets, rk4_step
 from .riccati import sized_riccati
-from .stage_kernels import congruence_source, real_source, reset_source
-from .tableau import RK4
-from .templates import render
+from .stage_templates import congruence_source, real_source, reset_source
+from ..backends.tableau import RK4
+from ..backends.templates import render
 
 
 def stage_data_source(model, name: str = "stage_data_real", phase_kernel: str = "stage_real"
