@@ -204,7 +204,8 @@ def test_background_compile_records_the_kernels_and_runs_once(pair, tmp_path, mo
 
 
 def _signatures():
-    from mpdopt_cli.ddp import riccati, tape_vm
+    from mpdopt_cli.backends import tape_vm
+    from mpdopt_cli.ddp import riccati
 
     funcs = dict(vars(tape_vm), riccati=riccati.riccati)
     return {name: len(f.signatures) for name, f in funcs.items() if hasattr(f, "signatures")}
