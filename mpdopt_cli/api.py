@@ -22,7 +22,7 @@ import numpy as np
 from . import constraints
 from .backends import Layout, make_backend
 from .errors import ProblemError
-from .optimize import METHODS, lbfgs, minimize
+from .optimize import METHODS, minimize
 from .optimize.base import one_scale
 from .status import outcome as method_outcome
 from .result import PhaseResult, Result
@@ -112,16 +112,12 @@ class Prepared:
             return 0.0
         start = time.perf_counter()
         self._warmed.add(method)
-        one, row = np.ones((1, 1)), np.ones(1)
-        if method == "ddp" and METHODS["ddp"].applicable(self.layout) is None:
-            METHODS["ddp"].warm(self.layout)
-            self.quadratic  # noqa: B018  (decides the default stages)
-        elif method == "lbfgs" and lbfgs._two_loop_compiled is not None:
-            lbfgs._two_loop_compiled(one, one, row, row)  # the two-loop recursion
-        elif method == "newton-cg":  # complex-step products: the complex sweep
-            w = self.layout.initial()
-            with np.errstate(all="ignore"):
-                self.layout.hessp(w, np.ones_like(w))
+        cls = METHODS.get(method)
+        # (an unknown method, or one that does not apply: the solve says why, at once)
+        if cls is not None and cls.applicable(self.layout) is None:
+            cls.warm(self.layout)
+            if method == "ddp":
+                self.quadratic  # noqa: B018  (decides ddp's default stages)
         return time.perf_counter() - start
 
     @property
@@ -484,8 +480,8 @@ def _better(layout: Layout, w0: np.ndarray, run: dict, callback, best, stages, p
     others : list
         The ``(opt, history, nit)`` of the path not kept.
     """
-    other = _penalty_continuation(layout, w0, path, run, _offset(callback, best[2] if done is None
-                                                       else done))
+    other = _penalty_continuation(layout, w0, path, run,
+                                  _offset(callback, best[2] if done is None else done))
     if other[0].status != 3 and other[0].fun < best[0].fun - \
             BETTER * max(abs(best[0].fun), 1.0):
         return (*other, path, [best])

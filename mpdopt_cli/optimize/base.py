@@ -186,6 +186,11 @@ class Direction:
         self.hessp = hessp
         self.fresh = True
 
+    @classmethod
+    def warm(cls, layout) -> None:
+        """Compile (or load) what the direction's first use on ``layout`` would
+        (:meth:`Method.warm` of its line-search method); by default nothing."""
+
     def direction(self, x, g, pg, free) -> np.ndarray:
         """Search direction at ``x``, zero on the fixed variables.
 

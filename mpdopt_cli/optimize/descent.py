@@ -71,6 +71,10 @@ class LineSearchMethod(Method):
             "__doc__": f"{direction.__doc__.splitlines()[0]} with a line search "
                        f"(:class:`LineSearchMethod`)."})
 
+    @classmethod
+    def warm(cls, layout) -> None:
+        cls.direction.warm(layout)
+
     def __init__(self, fun, shape, box: Box, options: dict, *, line_search: str = "wolfe",
                  memory: int = 30, fun_only=None, hessp=None) -> None:
         if line_search not in LINE_SEARCHES:

@@ -34,6 +34,13 @@ class LBFGS(Direction):
         self._S = self._Y = self._rho = None
         self._head = 0
 
+    @classmethod
+    def warm(cls, layout) -> None:
+        """The compiled two-loop recursion, on tiny inputs of the solve's types."""
+        if _two_loop_compiled is not None:
+            one, row = np.ones((1, 1)), np.ones(1)
+            _two_loop_compiled(one, one, row, row)
+
     def restart(self) -> None:
         super().restart()
         self._pairs.clear()

@@ -27,6 +27,13 @@ class NewtonCG(Direction):
     wolfe_c2 = 0.9
     unit_step = True
 
+    @classmethod
+    def warm(cls, layout) -> None:
+        """The complex-step Hessian-vector product's sweep (complex kernels), once."""
+        w = layout.initial()
+        with np.errstate(all="ignore"):
+            layout.hessp(w, np.ones_like(w))
+
     def __init__(self, n, options, memory=30, hessp=None) -> None:
         if hessp is None:
             raise ValueError("method 'newton-cg' needs Hessian-vector products: pass "
